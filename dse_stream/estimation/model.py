@@ -31,9 +31,14 @@ The paper prints the output equations for the special case e'd = 0, x'q = xq (``
 from __future__ import annotations
 
 import math
+import time
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
+from numba import njit
+from numba.extending import register_jitable
 
 N_STATES = 4
 N_OUTPUTS = 2
@@ -84,43 +89,63 @@ WSCC_GENERATORS: dict[int, MachineParams] = {
 }
 
 
+# The equations are written once, below, as functions of scalars-or-arrays. ``register_jitable``
+# leaves them ordinary Python functions (the numpy path calls them with arrays) and lets the numba
+# kernels in this module compile the very same source for scalars.
+
+
+@register_jitable
+def _stator_terms(delta, eq1, ed1, Vt, theta, xd1, xq, xq1, paper_form):
+    angle = delta - theta
+    vd = Vt * np.sin(angle)
+    vq = Vt * np.cos(angle)
+    i_d = (eq1 - vq) / xd1
+    if paper_form:
+        i_q = vd / xq
+    else:
+        i_q = (vd - ed1) / xq1
+    return vd, vq, i_d, i_q
+
+
+@register_jitable
+def _rates(delta, domega, eq1, ed1, Tm, Efd, Vt, theta, H, D, xd, xd1, xq, xq1, Td01, Tq01, omega0,
+           paper_form):
+    vd, vq, i_d, i_q = _stator_terms(delta, eq1, ed1, Vt, theta, xd1, xq, xq1, paper_form)
+    te = vd * i_d + vq * i_q
+    return (
+        omega0 * domega,
+        (Tm - te - D * domega) / (2.0 * H),
+        (Efd - eq1 - (xd - xd1) * i_d) / Td01,
+        (-ed1 + (xq - xq1) * i_q) / Tq01,
+    )
+
+
+@register_jitable
+def _powers(delta, eq1, ed1, Vt, theta, xd1, xq, xq1, paper_form):
+    vd, vq, i_d, i_q = _stator_terms(delta, eq1, ed1, Vt, theta, xd1, xq, xq1, paper_form)
+    return vd * i_d + vq * i_q, vq * i_d - vd * i_q
+
+
 def stator(x: np.ndarray, Vt, theta, p: MachineParams, paper_form: bool = False):
     """Terminal quantities in the machine's d-q frame.
 
     Returns ``(vd, vq, id, iq)``, each of the shape of ``x[..., 0]`` broadcast with the inputs.
     ``paper_form`` uses the paper's special case (e'd ignored, x'q replaced by xq).
     """
-    angle = x[..., 0] - theta
-    vd = Vt * np.sin(angle)
-    vq = Vt * np.cos(angle)
-    i_d = (x[..., 2] - vq) / p.xd1
-    if paper_form:
-        i_q = vd / p.xq
-    else:
-        i_q = (vd - x[..., 3]) / p.xq1
-    return vd, vq, i_d, i_q
+    return _stator_terms(x[..., 0], x[..., 2], x[..., 3], Vt, theta, p.xd1, p.xq, p.xq1, paper_form)
 
 
 def outputs(x: np.ndarray, Vt, theta, p: MachineParams, paper_form: bool = False) -> np.ndarray:
     """Terminal active and reactive power ``[Pt, Qt]`` (pu), shape ``x.shape[:-1] + (2,)``."""
-    vd, vq, i_d, i_q = stator(x, Vt, theta, p, paper_form)
-    return np.stack((vd * i_d + vq * i_q, vq * i_d - vd * i_q), axis=-1)
+    pt, qt = _powers(x[..., 0], x[..., 2], x[..., 3], Vt, theta, p.xd1, p.xq, p.xq1, paper_form)
+    return np.stack(np.broadcast_arrays(pt, qt), axis=-1)
 
 
 def derivatives(x: np.ndarray, Tm, Efd, Vt, theta, p: MachineParams, paper_form: bool = False) -> np.ndarray:
     """Time derivative of the state (per second), same shape as ``x``."""
-    vd, vq, i_d, i_q = stator(x, Vt, theta, p, paper_form)
-    te = vd * i_d + vq * i_q
-    domega = x[..., 1]
-    return np.stack(
-        (
-            p.omega0 * domega,
-            (Tm - te - p.D * domega) / (2.0 * p.H),
-            (Efd - x[..., 2] - (p.xd - p.xd1) * i_d) / p.Td01,
-            (-x[..., 3] + (p.xq - p.xq1) * i_q) / p.Tq01,
-        ),
-        axis=-1,
-    )
+    rates = _rates(x[..., 0], x[..., 1], x[..., 2], x[..., 3], Tm, Efd, Vt, theta,
+                   p.H, p.D, p.xd, p.xd1, p.xq, p.xq1, p.Td01, p.Tq01, p.omega0, paper_form)
+    return np.stack(np.broadcast_arrays(*rates), axis=-1)
 
 
 def rk4_step(x: np.ndarray, Tm, Efd, Vt, theta, p: MachineParams, dt: float,
@@ -133,7 +158,8 @@ def rk4_step(x: np.ndarray, Tm, Efd, Vt, theta, p: MachineParams, dt: float,
     return x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
-def equilibrium(P: float, Q: float, Vt: float, theta: float, p: MachineParams) -> tuple[np.ndarray, float, float]:
+def equilibrium(P: float, Q: float, Vt: float, theta: float,
+                p: MachineParams) -> tuple[np.ndarray, float, float]:
     """Steady state behind a terminal operating point.
 
     ``P, Q`` in pu injected by the generator, ``Vt`` in pu, ``theta`` in rad.
@@ -150,3 +176,195 @@ def equilibrium(P: float, Q: float, Vt: float, theta: float, p: MachineParams) -
     efd = eq1 + (p.xd - p.xd1) * i_d
     tm = P
     return np.array([delta, 0.0, eq1, ed1]), float(tm), float(efd)
+
+
+# --------------------------------------------------------------------------------------------------
+# Inputs, discretisation and the compiled kernels
+
+class Inputs(NamedTuple):
+    """The model's known inputs for one frame.
+
+    ``Tm`` mechanical torque (pu), ``Efd`` field voltage (pu), ``Vt`` terminal voltage magnitude (pu),
+    ``theta`` terminal voltage angle (rad, same reference as ``delta``). Each is a scalar or an array
+    broadcastable to the batch shape (``()`` for one generator, ``(G,)`` for a batch).
+    """
+
+    Tm: Any
+    Efd: Any
+    Vt: Any
+    theta: Any
+
+
+DEFAULT_MAX_STEP = 0.02
+"""Longest RK4 sub-step in seconds: one step per frame at 60 or 50 frames/s, more when frames are missing."""
+
+PARAM_FIELDS = ("H", "D", "xd", "xd1", "xq", "xq1", "Td01", "Tq01", "omega0")
+
+
+def params_array(params: MachineParams | Sequence[MachineParams]) -> np.ndarray:
+    """Machine data as a float array ``(G, 9)`` in the order of ``PARAM_FIELDS`` (one row per generator)."""
+    if isinstance(params, MachineParams):
+        params = [params]
+    rows = []
+    for i, p in enumerate(params):
+        if not isinstance(p, MachineParams):
+            raise TypeError(f"params[{i}] must be a MachineParams, got {type(p).__name__}")
+        rows.append([getattr(p, f) for f in PARAM_FIELDS])
+    if not rows:
+        raise ValueError("params must name at least one generator")
+    return np.array(rows, dtype=float)
+
+
+def substeps(dt: float, max_step: float = DEFAULT_MAX_STEP) -> int:
+    """Number of equal RK4 sub-steps so that none is longer than ``max_step`` seconds."""
+    return max(1, int(math.ceil(dt / max_step - 1e-9)))
+
+
+def wrap_angle(a):
+    """Angle(s) wrapped into ``[-pi, pi)``."""
+    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def propagate(x: np.ndarray, u: Inputs, p: MachineParams, dt: float, max_step: float = DEFAULT_MAX_STEP,
+              paper_form: bool = False, u_end: Inputs | None = None) -> np.ndarray:
+    """State after ``dt`` seconds: RK4 in ``substeps(dt, max_step)`` equal steps (numpy reference).
+
+    With ``u_end`` the inputs move linearly from ``u`` to ``u_end`` over the interval (theta along
+    the shorter arc); without it they are held at ``u``. Shapes as for :func:`derivatives`.
+    """
+    n = substeps(dt, max_step)
+    h = dt / n
+    x = np.asarray(x, dtype=float)
+
+    def at(frac):
+        if u_end is None:
+            return u
+        dth = wrap_angle(np.asarray(u_end.theta) - u.theta)
+        return Inputs(*(a + frac * (np.asarray(b) - a) for a, b in zip(u[:3], u_end[:3], strict=True)),
+                      u.theta + frac * dth)
+
+    for s in range(n):
+        a0, am, a1 = at(s / n), at((s + 0.5) / n), at((s + 1.0) / n)
+        k1 = derivatives(x, *a0, p, paper_form)
+        k2 = derivatives(x + 0.5 * h * k1, *am, p, paper_form)
+        k3 = derivatives(x + 0.5 * h * k2, *am, p, paper_form)
+        k4 = derivatives(x + h * k3, *a1, p, paper_form)
+        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return x
+
+
+@register_jitable
+def _rates_row(x0, x1, x2, x3, tm, efd, vt, th, prm, paper_form):
+    return _rates(x0, x1, x2, x3, tm, efd, vt, th, prm[0], prm[1], prm[2], prm[3], prm[4], prm[5],
+                  prm[6], prm[7], prm[8], paper_form)
+
+
+@njit(cache=True)
+def propagate_rows(X, U0, U1, prm, rows_per_gen, dt, nsub, paper_form, out):  # pragma: no cover - jitted
+    """Compiled RK4 over flattened rows.
+
+    ``X`` ``(M, 4)`` states; ``U0``/``U1`` ``(G, 4)`` inputs ``[Tm, Efd, Vt, theta]`` at the start and
+    end of the interval (linear in between, theta unwrapped); ``prm`` ``(G, 9)``; row ``m`` belongs to
+    generator ``m // rows_per_gen``. Writes ``out`` ``(M, 4)`` (may alias ``X``).
+    """
+    M = X.shape[0]
+    h = dt / nsub
+    for m in range(M):
+        g = m // rows_per_gen
+        p = prm[g]
+        tm0, efd0, vt0, th0 = U0[g, 0], U0[g, 1], U0[g, 2], U0[g, 3]
+        dtm, defd, dvt = U1[g, 0] - tm0, U1[g, 1] - efd0, U1[g, 2] - vt0
+        dth = (U1[g, 3] - th0 + np.pi) % (2.0 * np.pi) - np.pi
+        a, b, c, d = X[m, 0], X[m, 1], X[m, 2], X[m, 3]
+        for s in range(nsub):
+            f0 = s / nsub
+            fm = (s + 0.5) / nsub
+            f1 = (s + 1.0) / nsub
+            u0 = (tm0 + f0 * dtm, efd0 + f0 * defd, vt0 + f0 * dvt, th0 + f0 * dth)
+            um = (tm0 + fm * dtm, efd0 + fm * defd, vt0 + fm * dvt, th0 + fm * dth)
+            u1 = (tm0 + f1 * dtm, efd0 + f1 * defd, vt0 + f1 * dvt, th0 + f1 * dth)
+            k1 = _rates_row(a, b, c, d, u0[0], u0[1], u0[2], u0[3], p, paper_form)
+            k2 = _rates_row(a + 0.5 * h * k1[0], b + 0.5 * h * k1[1], c + 0.5 * h * k1[2],
+                            d + 0.5 * h * k1[3], um[0], um[1], um[2], um[3], p, paper_form)
+            k3 = _rates_row(a + 0.5 * h * k2[0], b + 0.5 * h * k2[1], c + 0.5 * h * k2[2],
+                            d + 0.5 * h * k2[3], um[0], um[1], um[2], um[3], p, paper_form)
+            k4 = _rates_row(a + h * k3[0], b + h * k3[1], c + h * k3[2], d + h * k3[3],
+                            u1[0], u1[1], u1[2], u1[3], p, paper_form)
+            a += (h / 6.0) * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+            b += (h / 6.0) * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+            c += (h / 6.0) * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+            d += (h / 6.0) * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
+        out[m, 0] = a
+        out[m, 1] = b
+        out[m, 2] = c
+        out[m, 3] = d
+
+
+@njit(cache=True)
+def outputs_rows(X, U, prm, rows_per_gen, paper_form, out):  # pragma: no cover - jitted
+    """Compiled ``[Pt, Qt]`` of rows ``X`` ``(M, 4)`` into ``out`` ``(M, 2)``; see propagate_rows."""
+    for m in range(X.shape[0]):
+        g = m // rows_per_gen
+        p = prm[g]
+        pt, qt = _powers(X[m, 0], X[m, 2], X[m, 3], U[g, 2], U[g, 3], p[3], p[4], p[5], paper_form)
+        out[m, 0] = pt
+        out[m, 1] = qt
+
+
+class GeneratorModel:
+    """The generator model as the filters see it: a batch of ``G`` machines, compiled kernels.
+
+    ``propagate(X, U0, U1, dt)`` and ``measure(X, U)`` take states ``X`` of shape ``(G, S, 4)`` (``S``
+    sigma points or ensemble members per generator) and inputs as ``(G, 4)`` arrays of
+    ``[Tm, Efd, Vt, theta]``; they return new arrays ``(G, S, 4)`` and ``(G, S, 2)``.
+    """
+
+    n_states = N_STATES
+    n_outputs = N_OUTPUTS
+    uses_inputs = True
+
+    def __init__(self, params: MachineParams | Sequence[MachineParams], paper_form: bool = False,
+                 max_step: float = DEFAULT_MAX_STEP) -> None:
+        if not (math.isfinite(max_step) and max_step > 0):
+            raise ValueError(f"max_step must be a positive number of seconds, got {max_step!r}")
+        self.params = (params,) if isinstance(params, MachineParams) else tuple(params)
+        self.prm = params_array(self.params)
+        self.paper_form = bool(paper_form)
+        self.max_step = float(max_step)
+
+    @property
+    def batch_size(self) -> int:
+        return self.prm.shape[0]
+
+    def expand(self, G: int) -> GeneratorModel:
+        """The same model for ``G`` generators (only if it holds one machine or already ``G``)."""
+        if self.batch_size == G:
+            return self
+        if self.batch_size != 1:
+            raise ValueError(f"model holds {self.batch_size} generators, the filter state holds {G}")
+        return GeneratorModel(self.params * G, self.paper_form, self.max_step)
+
+    def propagate(self, X: np.ndarray, U0: np.ndarray, U1: np.ndarray, dt: float) -> np.ndarray:
+        G, S, _ = X.shape
+        out = np.empty_like(X)
+        propagate_rows(X.reshape(G * S, 4), U0, U1, self.prm, S, dt, substeps(dt, self.max_step),
+                       self.paper_form, out.reshape(G * S, 4))
+        return out
+
+    def measure(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+        G, S, _ = X.shape
+        out = np.empty((G, S, 2))
+        outputs_rows(X.reshape(G * S, 4), U, self.prm, S, self.paper_form, out.reshape(G * S, 2))
+        return out
+
+
+def warm_up() -> float:
+    """Compile (or load from the cache) this module's kernels; returns the seconds it took."""
+    t0 = time.perf_counter()
+    model = GeneratorModel(WSCC_GENERATORS[2])
+    X = np.zeros((1, 1, 4))
+    U = np.array([[1.0, 1.0, 1.0, 0.0]])
+    for paper_form in (False, True):
+        model.paper_form = paper_form
+        model.measure(model.propagate(X, U, U, 0.01), U)
+    return time.perf_counter() - t0

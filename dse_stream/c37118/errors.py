@@ -1,0 +1,112 @@
+"""The one exception family of the C37.118 codec.
+
+Every error says what went wrong and where: ``kind`` is a short snake_case label (used as a metrics label and in
+counters), ``offset`` is the byte offset of the offending frame in the stream or file when a stream reader found it
+(``None`` when the codec was handed a lone frame), and the message names the field and its position in the frame.
+"""
+
+from __future__ import annotations
+
+
+class C37118Error(Exception):
+    """Base class: any malformed, unexpected or undecodable C37.118 input."""
+
+    kind: str = "error"
+
+    def __init__(self, message: str, *, offset: int | None = None) -> None:
+        super().__init__(message)
+        self.message = message
+        self.offset = offset
+
+    def __str__(self) -> str:
+        if self.offset is None:
+            return self.message
+        return f"{self.message} (at stream offset {self.offset})"
+
+    def at(self, offset: int | None) -> C37118Error:
+        """Set the stream offset (if not already set) and return self, for ``raise err.at(pos)``."""
+        if self.offset is None:
+            self.offset = offset
+        return self
+
+
+class BadSync(C37118Error):
+    """The first byte is not 0xAA, or bytes between frames are not a frame."""
+
+    kind = "bad_sync"
+
+
+class BadVersion(C37118Error):
+    """The SYNC version nibble is not 1 (IEEE C37.118-2005) or 2 (C37.118.2-2011)."""
+
+    kind = "bad_version"
+
+
+class CrcMismatch(C37118Error):
+    """The CRC-CCITT check word does not match the frame (corrupt or truncated frame)."""
+
+    kind = "crc_mismatch"
+
+
+class Truncated(C37118Error):
+    """Fewer bytes than the frame (or a field inside it) needs."""
+
+    kind = "truncated"
+
+
+class FrameSizeOutOfRange(C37118Error):
+    """FRAMESIZE is smaller than the smallest frame or larger than the allowed maximum."""
+
+    kind = "frame_size_out_of_range"
+
+
+class UnknownFrameType(C37118Error):
+    """The SYNC frame-type bits name no frame type the standard defines (6 and 7)."""
+
+    kind = "unknown_frame_type"
+
+
+class ConfigMismatch(C37118Error):
+    """A data frame does not match its configuration (size, IDCODE)."""
+
+    kind = "config_mismatch"
+
+
+class UnknownIdcode(C37118Error):
+    """A frame carries an IDCODE the decoder was not told about."""
+
+    kind = "unknown_idcode"
+
+
+class MissingConfig(C37118Error):
+    """A data frame arrived before any configuration frame for its stream."""
+
+    kind = "missing_config"
+
+
+class InvalidField(C37118Error):
+    """A field holds a value the standard does not allow, or a value cannot be encoded."""
+
+    kind = "invalid_field"
+
+
+class FragmentError(C37118Error):
+    """CFG-3 continuation frames out of order, inconsistent, or incomplete."""
+
+    kind = "fragment_error"
+
+
+__all__ = [
+    "BadSync",
+    "BadVersion",
+    "C37118Error",
+    "ConfigMismatch",
+    "CrcMismatch",
+    "FragmentError",
+    "FrameSizeOutOfRange",
+    "InvalidField",
+    "MissingConfig",
+    "Truncated",
+    "UnknownFrameType",
+    "UnknownIdcode",
+]

@@ -1,0 +1,255 @@
+"""What every filter shares: shapes, inputs, time steps, health bookkeeping, and ``step``.
+
+Input timing (the contract with the daemon and the reproduction): a frame at time ``t_k`` carries
+``z_k = [Pt, Qt]`` and ``u_k = (Tm, Efd, Vt, theta)``.
+
+- ``predict(u, dt, u_end=None)`` integrates the model over ``dt`` seconds (RK4, sub-stepped so no step is
+  longer than ``max_step``); the inputs are held at ``u`` or, when ``u_end`` is given, move linearly from
+  ``u`` to ``u_end`` (theta along the shorter arc).
+- ``update(z, u)`` corrects with ``z_k``, evaluating ``h`` at the same frame's ``Vt, theta``.
+- ``step(z, u, dt)`` is the usual pair: predict from the previous frame's inputs to this frame's
+  (``inputs="linear"``, default) or holding the previous frame's (``inputs="hold"``), then update. ``dt``
+  is the difference of the two frames' timestamps; when frames are lost it is simply longer.
+
+A NaN anywhere in ``z`` of a generator makes its update predict-only (flag ``MISSING``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any, Protocol
+
+import numpy as np
+from scipy.stats import chi2
+
+from . import health as hl
+from .model import DEFAULT_MAX_STEP, GeneratorModel, Inputs, MachineParams
+
+DEFAULT_DT_NOMINAL = 1.0 / 60.0
+"""The frame interval ``Q`` refers to (s): predicting over ``dt`` adds ``Q * dt / dt_nominal``."""
+
+DEFAULT_MAX_GAP = 10.0
+"""A ``dt`` longer than this (s) is not integrated: the mean is kept and the covariance reset to ``P0``."""
+
+
+class StateSpaceModel(Protocol):
+    """What a filter needs of a model (the generator model or, for tests, a linear one).
+
+    ``X`` is ``(G, S, n)``; inputs ``U`` are ``(G, k)`` arrays (for the generator ``[Tm, Efd, Vt, theta]``).
+    """
+
+    n_states: int
+    n_outputs: int
+    uses_inputs: bool
+
+    @property
+    def batch_size(self) -> int: ...
+
+    def expand(self, G: int) -> StateSpaceModel: ...
+
+    def propagate(self, X: np.ndarray, U0: np.ndarray, U1: np.ndarray, dt: float) -> np.ndarray: ...
+
+    def measure(self, X: np.ndarray, U: np.ndarray) -> np.ndarray: ...
+
+
+ModelLike = MachineParams | Sequence[MachineParams] | StateSpaceModel
+
+
+def as_model(model: ModelLike, paper_form: bool = False,
+             max_step: float = DEFAULT_MAX_STEP) -> StateSpaceModel:
+    """A :class:`GeneratorModel` for machine data, or ``model`` itself when it already is a model."""
+    if isinstance(model, MachineParams) or (
+            isinstance(model, Sequence) and model and all(isinstance(p, MachineParams) for p in model)):
+        return GeneratorModel(model, paper_form=paper_form, max_step=max_step)
+    for attr in ("propagate", "measure", "n_states", "n_outputs"):
+        if not hasattr(model, attr):
+            raise TypeError(f"model must be MachineParams, a sequence of them, or a model with .{attr}")
+    return model
+
+
+def _batch_matrix(name: str, a: Any, G: int, n: int) -> np.ndarray:
+    """``a`` as ``(G, n, n)``: accepts ``(n, n)``, ``(G, n, n)``, a diagonal ``(n,)`` or ``(G, n)``."""
+    arr = np.asarray(a, dtype=float)
+    if arr.ndim in (1, 2) and arr.shape[-1] == n and (arr.ndim == 1 or arr.shape != (n, n)):
+        arr = arr[..., :, None] * np.eye(n)  # diagonal given
+    if arr.shape[-2:] != (n, n) or arr.ndim > 3 or (arr.ndim == 3 and arr.shape[0] not in (1, G)):
+        raise ValueError(f"{name} must have shape ({n}, {n}), ({G}, {n}, {n}) or a diagonal ({n},); "
+                         f"got {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} holds a non-finite value")
+    if not np.allclose(arr, np.swapaxes(arr, -1, -2), rtol=1e-9, atol=1e-15):
+        raise ValueError(f"{name} must be symmetric")
+    out = np.ascontiguousarray(np.broadcast_to(arr, (G, n, n)), dtype=float).copy()
+    if (np.linalg.eigvalsh(out).min(axis=-1) < -1e-12 * np.abs(out).max()).any():
+        raise ValueError(f"{name} must be positive semi-definite")
+    return out
+
+
+class FilterBase:
+    """Shared machinery; subclasses implement ``_predict(U0, U1, dt, qscale)`` and ``_update(Z, U)``.
+
+    Both return a status array ``(G,)`` of ``health`` bits for what they did.
+    """
+
+    name = "filter"
+
+    def __init__(self, model: ModelLike, x0: Any, P0: Any, Q: Any, R: Any, *, paper_form: bool = False,
+                 max_step: float = DEFAULT_MAX_STEP, dt_nominal: float = DEFAULT_DT_NOMINAL,
+                 max_gap: float = DEFAULT_MAX_GAP, gate: float | None = None, outlier_p: float = 1e-4,
+                 name: str | None = None) -> None:
+        model = as_model(model, paper_form=paper_form, max_step=max_step)
+        n, m = model.n_states, model.n_outputs
+        x0 = np.asarray(x0, dtype=float)
+        if x0.shape[-1:] != (n,) or x0.ndim > 2:
+            raise ValueError(f"x0 must have shape ({n},) or (G, {n}); got {x0.shape}")
+        if not np.isfinite(x0).all():
+            raise ValueError("x0 holds a non-finite value")
+        G = max(x0.shape[0] if x0.ndim == 2 else 1, model.batch_size)
+        self.model = model.expand(G)
+        self.single = x0.ndim == 1 and model.batch_size == 1
+        self.n, self.m, self.G = n, m, G
+        self._x0 = np.ascontiguousarray(np.broadcast_to(x0, (G, n)), dtype=float).copy()
+        self._P0 = _batch_matrix("P0", P0, G, n)
+        self._Q = _batch_matrix("Q", Q, G, n)
+        self._R = _batch_matrix("R", R, G, m) if R is not None else None
+        for label, value in (("dt_nominal", dt_nominal), ("max_gap", max_gap)):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{label} must be a positive number of seconds, got {value!r}")
+        if gate is not None and not gate > 0:
+            raise ValueError(f"gate must be a positive NIS threshold or None, got {gate!r}")
+        if not 0 < outlier_p < 1:
+            raise ValueError(f"outlier_p must be in (0, 1), got {outlier_p!r}")
+        self.dt_nominal = float(dt_nominal)
+        self.max_gap = float(max_gap)
+        self.gate = float(gate) if gate is not None else math.inf
+        self.outlier_threshold = float(chi2.ppf(1.0 - outlier_p, m))
+        if name is not None:
+            self.name = name
+        self._good = self._x0.copy()  # last finite mean, the target of a reset
+        self._nis = np.full(G, np.nan)
+        self._flags = np.zeros(G, dtype=np.int64)
+        self._counts = np.zeros((G, len(hl.COUNT_NAMES)), dtype=np.int64)
+        self._cycle_open = False
+        self._u_last: np.ndarray | None = None  # last finite inputs (G, k), for BAD_INPUT and step()
+        self._u_prev: np.ndarray | None = None  # the previous step()'s inputs
+
+    # -- public interface ---------------------------------------------------------------------------
+    @property
+    def mean(self) -> np.ndarray:
+        """State estimate, ``(n,)`` for one generator or ``(G, n)``."""
+        raise NotImplementedError
+
+    @property
+    def cov(self) -> np.ndarray:
+        """State covariance, ``(n, n)`` or ``(G, n, n)``."""
+        raise NotImplementedError
+
+    @property
+    def health(self) -> hl.FilterHealth:
+        return hl.snapshot(self.name, self._nis, self.m, self._cov_batch(), self._flags, self._counts,
+                           self.single)
+
+    def predict(self, u: Inputs | Any, dt: float, u_end: Inputs | Any | None = None) -> None:
+        """Propagate over ``dt`` seconds with inputs ``u`` held (or linear to ``u_end``)."""
+        self._open_cycle(from_update=False)
+        status = np.zeros(self.G, dtype=np.int64)
+        U0 = self._inputs(u, status)
+        U1 = U0 if u_end is None else self._inputs(u_end, status)
+        dt = float(dt)
+        if not (math.isfinite(dt) and dt > 0.0) or dt > self.max_gap:
+            status |= hl.BAD_DT
+            if math.isfinite(dt) and dt > self.max_gap:
+                self._reset_cov()
+        else:
+            status |= self._predict(U0, U1, dt, dt / self.dt_nominal)
+        hl.tally(status, self._flags, self._counts, False)
+
+    def update(self, z: Any, u: Inputs | Any) -> None:
+        """Correct with ``z = [Pt, Qt]`` (``(m,)`` or ``(G, m)``, NaN = missing) at inputs ``u``."""
+        self._open_cycle(from_update=True)
+        status = np.zeros(self.G, dtype=np.int64)
+        U = self._inputs(u, status, for_update=True)
+        z = np.asarray(z, dtype=float)
+        if z.shape[-1:] != (self.m,) or z.ndim > 2 or (z.ndim == 2 and z.shape[0] not in (1, self.G)):
+            raise ValueError(f"z must have shape ({self.m},) or ({self.G}, {self.m}); got {z.shape}")
+        Z = np.empty((self.G, self.m))
+        Z[:] = z
+        if status.any():  # no finite Vt/theta for h: this update is predict-only
+            Z[(status & hl.BAD_INPUT) != 0] = np.nan
+        status |= self._update(Z, U)
+        hl.tally(status, self._flags, self._counts, True)
+        self._cycle_open = False
+
+    def step(self, z: Any, u: Inputs | Any, dt: float, inputs: str = "linear") -> None:
+        """``predict`` from the previous ``step``'s inputs to ``u`` over ``dt``, then ``update(z, u)``.
+
+        The first call has no previous inputs and holds ``u``. ``inputs="hold"`` holds the previous
+        frame's inputs over the interval instead of interpolating.
+        """
+        if inputs not in ("linear", "hold"):
+            raise ValueError(f"inputs must be 'linear' or 'hold', got {inputs!r}")
+        prev = self._u_prev if self._u_prev is not None else u
+        self.predict(prev, dt, u_end=u if inputs == "linear" else None)
+        self.update(z, u)
+        self._u_prev = u
+
+    def reset(self, x0: Any | None = None, P0: Any | None = None) -> None:
+        """Restart from ``x0``/``P0`` (default: the constructor's); counters are kept."""
+        if x0 is not None:
+            self._x0 = np.ascontiguousarray(np.broadcast_to(np.asarray(x0, float), (self.G, self.n))).copy()
+        if P0 is not None:
+            self._P0 = _batch_matrix("P0", P0, self.G, self.n)
+        self._good = self._x0.copy()
+        self._u_prev = None
+        self._restart()
+
+    # -- helpers for subclasses ---------------------------------------------------------------------
+    def _out(self, a: np.ndarray) -> np.ndarray:
+        return a[0].copy() if self.single else a.copy()
+
+    def _open_cycle(self, from_update: bool) -> None:
+        # a cycle is predict* update; the bits are cleared when a new one starts
+        if not self._cycle_open:
+            self._flags[:] = 0
+            self._nis[:] = np.nan
+        self._cycle_open = True
+
+    def _inputs(self, u: Any, status: np.ndarray, for_update: bool = False) -> np.ndarray:
+        """Inputs as a ``(G, k)`` float array; non-finite entries replaced by the last finite ones."""
+        if not getattr(self.model, "uses_inputs", True):
+            return np.zeros((self.G, 1))
+        if u is None:
+            raise ValueError("inputs u = (Tm, Efd, Vt, theta) are required")
+        k = len(u)
+        U = np.empty((self.G, k))
+        for i in range(k):
+            U[:, i] = u[i]
+        if not np.isfinite(U).all():
+            bad = ~np.isfinite(U)
+            rows = bad.any(axis=1)
+            status[rows] |= hl.BAD_INPUT
+            if for_update:
+                return U
+            if self._u_last is not None:
+                U[bad] = self._u_last[bad]
+            else:
+                U[bad] = 0.0  # nothing finite seen yet: propagate with zeros rather than NaN
+            return U
+        self._u_last = U
+        return U
+
+    def _cov_batch(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def _reset_cov(self) -> None:
+        raise NotImplementedError
+
+    def _restart(self) -> None:
+        raise NotImplementedError
+
+    def _predict(self, U0: np.ndarray, U1: np.ndarray, dt: float, qscale: float) -> np.ndarray:
+        raise NotImplementedError
+
+    def _update(self, Z: np.ndarray, U: np.ndarray) -> np.ndarray:
+        raise NotImplementedError

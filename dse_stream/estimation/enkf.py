@@ -1,0 +1,289 @@
+"""Stochastic ensemble Kalman filter with perturbed observations, one generator or a batch.
+
+Forecast: each member ``x_i`` is propagated by the model and gets additive process noise
+``w_i ~ N(0, Q dt / dt_nominal)``; with ``inflation = lambda > 1`` the anomalies are scaled,
+``x_i <- xbar + lambda (x_i - xbar)``.
+
+Analysis (Evensen; Burgers et al. 1998): ``A`` and ``B`` are the member anomalies of the states and of
+``h(x_i)``; ``Pxz = A^T B / (N - 1)``, ``S = B^T B / (N - 1) + R``, ``K = Pxz S^-1`` and each member
+``x_i <- x_i + K (z - h(x_i) - v_i)`` with its own measurement-noise draw ``v_i``: from ``N(0, R)``
+(``perturbation="gaussian"``) or from the noise model itself (``perturbation="mixture"``, e.g. the
+paper's Gaussian mixture). ``mean`` and ``cov`` are the ensemble's sample mean and covariance.
+Random numbers come from a seeded ``numpy.random.Generator``: a filter's run is reproducible.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from .base import FilterBase, ModelLike
+from .health import MISSING, OUTLIER, REJECTED, RESET
+from .linalg import all_finite, spd_inverse_logdet
+from .noise import MeasurementNoise
+
+DEFAULT_MEMBERS = 100
+
+
+@njit(cache=True)
+def ensemble_stats(E, mean, cov):  # pragma: no cover - jitted
+    """Sample mean (G, n) and covariance (G, n, n) (divisor N - 1) of the ensembles ``E`` (G, N, n)."""
+    G, N, n = E.shape
+    for g in range(G):
+        for j in range(n):
+            s = 0.0
+            for k in range(N):
+                s += E[g, k, j]
+            mean[g, j] = s / N
+        for i in range(n):
+            for j in range(i + 1):
+                s = 0.0
+                for k in range(N):
+                    s += (E[g, k, i] - mean[g, i]) * (E[g, k, j] - mean[g, j])
+                s /= N - 1
+                cov[g, i, j] = s
+                cov[g, j, i] = s
+
+
+@njit(cache=True)
+def forecast_noise(E, W, LQ, sq, inflation, bad):  # pragma: no cover - jitted
+    """``E += sq * W @ LQ^T`` (unless ``W`` is empty), inflate the anomalies, flag non-finite ensembles."""
+    G, N, n = E.shape
+    add = W.shape[0] > 0
+    xbar = np.empty(n)
+    for g in range(G):
+        if add:
+            for k in range(N):
+                for i in range(n):
+                    s = 0.0
+                    for j in range(i + 1):
+                        s += LQ[g, i, j] * W[g, k, j]
+                    E[g, k, i] += sq * s
+        if inflation != 1.0:
+            for j in range(n):
+                s = 0.0
+                for k in range(N):
+                    s += E[g, k, j]
+                xbar[j] = s / N
+            for k in range(N):
+                for j in range(n):
+                    E[g, k, j] = xbar[j] + inflation * (E[g, k, j] - xbar[j])
+        bad[g] = not all_finite(E[g])
+
+
+@njit(cache=True)
+def enkf_analysis(E, Zs, Z, V, R, noise_mean, gate, threshold, nis, status):  # pragma: no cover - jitted
+    """Perturbed-observation analysis of each ensemble ``E`` (G, N, n) in place; see the module docstring.
+
+    ``Zs`` (G, N, m) = ``h(E)``, ``Z`` (G, m) (non-finite: no update, ``MISSING``), ``V`` (G, N, m) the
+    members' noise draws, ``R`` (G, m, m), ``noise_mean`` (G, m) the noise's mean (for the NIS).
+    """
+    G, N, n = E.shape
+    m = Zs.shape[2]
+    xbar = np.empty(n)
+    zbar = np.empty(m)
+    Pxz = np.empty((n, m))
+    S = np.empty((m, m))
+    Sinv = np.empty((m, m))
+    L = np.empty((m, m))
+    K = np.empty((n, m))
+    nu = np.empty(m)
+    for g in range(G):
+        nis[g] = np.nan
+        if not all_finite(Z[g]):
+            status[g] |= MISSING
+            continue
+        if not all_finite(Zs[g]):
+            status[g] |= MISSING | RESET
+            continue
+        for j in range(n):
+            s = 0.0
+            for k in range(N):
+                s += E[g, k, j]
+            xbar[j] = s / N
+        for j in range(m):
+            s = 0.0
+            for k in range(N):
+                s += Zs[g, k, j]
+            zbar[j] = s / N
+        for i in range(n):
+            for j in range(m):
+                s = 0.0
+                for k in range(N):
+                    s += (E[g, k, i] - xbar[i]) * (Zs[g, k, j] - zbar[j])
+                Pxz[i, j] = s / (N - 1)
+        for i in range(m):
+            for j in range(m):
+                s = 0.0
+                for k in range(N):
+                    s += (Zs[g, k, i] - zbar[i]) * (Zs[g, k, j] - zbar[j])
+                S[i, j] = s / (N - 1) + R[g, i, j]
+        logdet, st = spd_inverse_logdet(S, Sinv, L)
+        if st == 2:
+            status[g] |= MISSING | RESET
+            continue
+        for i in range(m):
+            nu[i] = Z[g, i] - zbar[i] - noise_mean[g, i]
+        q = 0.0
+        for i in range(m):
+            for j in range(m):
+                q += nu[i] * Sinv[i, j] * nu[j]
+        nis[g] = q
+        if q > threshold:
+            status[g] |= OUTLIER
+        if q > gate:
+            status[g] |= REJECTED
+            continue
+        for i in range(n):
+            for j in range(m):
+                s = 0.0
+                for k in range(m):
+                    s += Pxz[i, k] * Sinv[k, j]
+                K[i, j] = s
+        for k in range(N):
+            for j in range(m):
+                nu[j] = Z[g, j] - Zs[g, k, j] - V[g, k, j]
+            for i in range(n):
+                s = 0.0
+                for j in range(m):
+                    s += K[i, j] * nu[j]
+                E[g, k, i] += s
+
+
+class EnsembleKalmanFilter(FilterBase):
+    """Stochastic EnKF with ``members`` members per generator (default 100), seeded.
+
+    ``perturbation``: ``"gaussian"`` draws the members' observation perturbations from ``N(0, R)``;
+    ``"mixture"`` draws them from ``noise`` (a :class:`~dse_stream.estimation.noise.MeasurementNoise`,
+    e.g. ``noise_preset("paper")``), and ``R`` (the gain's noise covariance) defaults to its covariance.
+    ``inflation``: multiplicative anomaly inflation applied after each forecast (1 = none).
+    ``seed``: int or ``numpy.random.Generator`` for the batch, or one int per generator (then each
+    generator's draws are those of a single filter with that seed, at the cost of a loop over the batch).
+    Other keywords: see :class:`~dse_stream.estimation.base.FilterBase`.
+    """
+
+    name = "enkf"
+
+    def __init__(self, model: ModelLike, x0: Any, P0: Any, Q: Any, R: Any = None, *,
+                 members: int = DEFAULT_MEMBERS, seed: int | np.random.Generator | None = 0,
+                 inflation: float = 1.0, perturbation: str = "gaussian",
+                 noise: MeasurementNoise | None = None,
+                 **options: Any) -> None:
+        if perturbation not in ("gaussian", "mixture"):
+            raise ValueError(f"perturbation must be 'gaussian' or 'mixture', got {perturbation!r}")
+        if perturbation == "mixture" and not isinstance(noise, MeasurementNoise):
+            raise ValueError("perturbation='mixture' needs noise=, e.g. noise_preset('paper')")
+        if R is None:
+            if noise is None:
+                raise ValueError("EnsembleKalmanFilter needs R, or noise= to take R from")
+            R = noise.covariance
+        super().__init__(model, x0, P0, Q, R, **options)
+        if int(members) != members or members < 2:
+            raise ValueError(f"members must be an integer >= 2, got {members!r}")
+        if not (np.isfinite(inflation) and inflation >= 1.0):
+            raise ValueError(f"inflation must be >= 1, got {inflation!r}")
+        self.members = int(members)
+        self.inflation = float(inflation)
+        self.perturbation = perturbation
+        self.noise = noise
+        if isinstance(seed, list | tuple | np.ndarray):
+            if len(seed) != self.G:
+                raise ValueError(f"seed: give one seed, or one per generator ({self.G}); got {len(seed)}")
+            self._rngs: list[np.random.Generator] | None = [np.random.default_rng(s) for s in seed]
+            self.rng = self._rngs[0]
+        else:
+            self._rngs = None
+            self.rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+        self._LQ = np.linalg.cholesky(self._Q + 1e-300 * np.eye(self.n)) if self._Q.any() else None
+        self._LR = np.linalg.cholesky(self._R)
+        if perturbation == "mixture":
+            self._noise_mean = np.broadcast_to([c.mean for c in noise.channels], (self.G, self.m)).copy()
+        else:
+            self._noise_mean = np.zeros((self.G, self.m))
+        self._mean = np.empty((self.G, self.n))
+        self._cov = np.empty((self.G, self.n, self.n))
+        self._empty = np.empty((0, 0, 0))
+        self._restart()
+
+    @property
+    def mean(self) -> np.ndarray:
+        return self._out(self._mean)
+
+    @property
+    def cov(self) -> np.ndarray:
+        return self._out(self._cov)
+
+    @property
+    def ensemble(self) -> np.ndarray:
+        """The members, ``(N, n)`` for one generator or ``(G, N, n)``."""
+        return self._out(self._E)
+
+    def _cov_batch(self) -> np.ndarray:
+        return self._cov
+
+    def _normals(self, tail: tuple[int, ...], rows: np.ndarray | None = None) -> np.ndarray:
+        """Standard normals ``(G, *tail)`` (or for the generators ``rows`` only)."""
+        if self._rngs is None:
+            count = self.G if rows is None else int(np.count_nonzero(rows))
+            return self.rng.standard_normal((count, *tail))
+        idx = range(self.G) if rows is None else np.flatnonzero(rows)
+        return np.stack([self._rngs[g].standard_normal(tail) for g in idx])
+
+    def _draw(self, mean: np.ndarray, cov: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+        """Members ``(G', N, n)`` drawn from ``N(mean (G', n), cov (G', n, n))``."""
+        w, V = np.linalg.eigh(cov)
+        root = V * np.sqrt(np.clip(w, 0.0, None))[..., None, :]
+        eps = self._normals((self.members, self.n), rows)
+        return mean[:, None, :] + eps @ np.swapaxes(root, -1, -2)
+
+    def _restart(self) -> None:
+        self._E = self._draw(self._x0, self._P0)
+        ensemble_stats(self._E, self._mean, self._cov)
+
+    def _reset_cov(self) -> None:
+        self._E = self._draw(self._mean, self._P0)
+        ensemble_stats(self._E, self._mean, self._cov)
+
+    def _repair(self, bad: np.ndarray, status: np.ndarray) -> None:
+        """Redraw the ensembles of the generators ``bad`` (G,) around their last good mean from ``P0``."""
+        self._E[bad] = self._draw(self._good[bad], self._P0[bad], bad)
+        status[bad] |= RESET
+
+    def _predict(self, U0: np.ndarray, U1: np.ndarray, dt: float, qscale: float) -> np.ndarray:
+        status = np.zeros(self.G, dtype=np.int64)
+        E = self.model.propagate(self._E, U0, U1, dt)
+        if self._LQ is not None:
+            W = self._normals(E.shape[1:])
+        else:
+            W = self._empty
+        bad = np.zeros(self.G, dtype=np.bool_)
+        forecast_noise(E, W, self._LQ if self._LQ is not None else self._empty, np.sqrt(qscale),
+                       self.inflation, bad)
+        self._E = E
+        if bad.any():
+            self._repair(bad, status)
+        ensemble_stats(self._E, self._mean, self._cov)
+        self._good[~bad] = self._mean[~bad]
+        return status
+
+    def _update(self, Z: np.ndarray, U: np.ndarray) -> np.ndarray:
+        status = np.zeros(self.G, dtype=np.int64)
+        Zs = self.model.measure(self._E, U)
+        if self.perturbation == "mixture":
+            if self._rngs is None:
+                V = self.noise.sample((self.G, self.members), rng=self.rng)
+            else:
+                V = np.stack([self.noise.sample(self.members, rng=r) for r in self._rngs])
+        else:
+            V = self._normals((self.members, self.m)) @ np.swapaxes(self._LR, -1, -2)
+        enkf_analysis(self._E, Zs, Z, V, self._R, self._noise_mean, self.gate, self.outlier_threshold,
+                      self._nis, status)
+        ensemble_stats(self._E, self._mean, self._cov)
+        bad = ~np.isfinite(self._mean).all(axis=1)
+        if bad.any():
+            self._repair(bad, status)
+            ensemble_stats(self._E, self._mean, self._cov)
+        self._good[~bad] = self._mean[~bad]
+        return status

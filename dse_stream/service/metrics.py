@@ -1,0 +1,184 @@
+"""The daemon's Prometheus metrics, on their own registry; ``docs/metrics.md`` lists every one.
+
+Label values come only from fixed sets: ``generator`` (the configured generator names), ``filter`` (the
+configured filter names), ``state`` (STATE_NAMES), ``stage`` (STAGES), ``reason`` (REJECT_REASONS) and
+``state`` of the connection (CONNECTION_STATES). Anything outside a set is mapped to ``other``.
+
+The histograms' buckets cluster around one frame period and hold an edge exactly at the deadline
+(``1/60 = 0.016666666666666666`` s at 60 frames/s; ``1/30`` at 30), so ``le="0.016666666666666666"`` counts
+exactly the frames that met it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, start_http_server
+
+from dse_stream.estimation.model import STATE_NAMES
+
+DEADLINE_60 = 1.0 / 60.0  # = 0.016666666666666666 s, the frame period at 60 frames/s
+STAGES = ("queue", "estimate", "publish")
+"""Processing stages: ``queue`` socket read -> pipeline start (decoding and waiting), ``estimate``
+measurements, noise and every filter, ``publish`` metrics and hand-off to the sink queues."""
+SINKS = ("viewer", "file")
+REJECT_REASONS = (
+    "bad_sync", "bad_version", "crc_mismatch", "truncated", "frame_size_out_of_range", "unknown_frame_type",
+    "config_mismatch", "unknown_idcode", "missing_config", "invalid_field", "fragment_error", "other",
+)
+CONNECTION_STATES = ("connecting", "connected", "streaming", "disconnected", "stopped")
+
+_BASE_BUCKETS = (0.0001, 0.00025, 0.0005, 0.001, 0.002, 0.004, 0.008, 0.012, 0.015, 0.016, 0.018, 0.02,
+                 0.025, 0.0333, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5)
+
+
+def buckets_for(deadline_s: float) -> tuple[float, ...]:
+    """The histogram edges with one edge exactly at ``deadline_s`` (and +Inf last)."""
+    edges = sorted({*_BASE_BUCKETS, float(deadline_s)})
+    return (*edges, math.inf)
+
+
+class Metrics:
+    """All metrics of one daemon. Label children are resolved once (``bind_generators``) so that the
+    per-frame updates cost a few microseconds."""
+
+    def __init__(self, deadline_s: float = DEADLINE_60) -> None:
+        self.registry = CollectorRegistry(auto_describe=True)
+        self.deadline_s = deadline_s
+        r = self.registry
+        b = buckets_for(deadline_s)
+        self.frames_received = Counter("dse_frames_received", "Frames read off the link: decoded plus rejected",
+                                       registry=r)
+        self.frames_decoded = Counter("dse_frames_decoded", "Frames decoded (data, configuration, others)",
+                                      registry=r)
+        self.data_frames = Counter("dse_data_frames", "Data frames decoded", registry=r)
+        self.frames_rejected = Counter("dse_frames_rejected", "Undecodable frames, by decoder error kind",
+                                       ["reason"], registry=r)
+        self.frames_processed = Counter("dse_frames_processed", "Data frames run through the filters", registry=r)
+        self.frames_skipped = Counter("dse_frames_skipped", "Stale frames skipped while behind", registry=r)
+        self.frames_out_of_order = Counter("dse_frames_out_of_order", "Frames older than the newest seen, dropped",
+                                           registry=r)
+        self.frames_duplicate = Counter("dse_frames_duplicate", "Frames with the newest seen timestamp, dropped",
+                                        registry=r)
+        self.frames_unbound = Counter("dse_frames_unbound", "Data frames with no usable channel binding",
+                                      registry=r)
+        self.gaps = Counter("dse_gaps", "Timestamp gaps bridged by multi-step prediction", registry=r)
+        self.frames_missing = Counter("dse_frames_missing", "Frames missing inside timestamp gaps", registry=r)
+        self.invalid = Counter("dse_invalid_measurements", "Generator-frames with bad STAT or NaN (predict only)",
+                               ["generator"], registry=r)
+        self.reinitialised = Counter("dse_filter_reinitialisations",
+                                     "Filter restarts (reconnect, configuration change, long gap, filter error)",
+                                     registry=r)
+        self.processing = Histogram("dse_processing_seconds",
+                                    "Per frame: socket read to estimates published (s)", buckets=b, registry=r)
+        self.stage = Histogram("dse_stage_seconds", "Per frame and stage (s)", ["stage"], buckets=b, registry=r)
+        self.data_age = Histogram("dse_data_age_seconds",
+                                  "Per frame: publish wall time minus the frame's PMU timestamp (s)",
+                                  buckets=b, registry=r)
+        self.deadline_misses = Counter("dse_deadline_misses", "Frames whose processing exceeded the deadline",
+                                       registry=r)
+        self.deadline = Gauge("dse_deadline_seconds", "The processing deadline (one frame period)", registry=r)
+        self.deadline.set(deadline_s)
+        self.state = Gauge("dse_state_estimate", "Latest state estimate (rad for delta, pu otherwise)",
+                           ["generator", "filter", "state"], registry=r)
+        self.variance = Gauge("dse_state_variance", "Latest covariance diagonal of the estimate",
+                              ["generator", "filter", "state"], registry=r)
+        self.truth = Gauge("dse_state_truth", "Latest true state from the stream's truth channels",
+                           ["generator", "state"], registry=r)
+        self.nis = Gauge("dse_nis", "Normalised innovation squared of the latest update (expect 2)",
+                         ["generator", "filter"], registry=r)
+        self.mse = Gauge("dse_mse", "Running mean squared error against the truth since the last initialisation",
+                         ["generator", "filter", "state"], registry=r)
+        self.connection = Gauge("dse_connection_state", "1 for the link's current state, 0 for the others",
+                                ["state"], registry=r)
+        self.reconnects = Counter("dse_reconnects", "Connections re-established after a loss", registry=r)
+        self.config_changes = Counter("dse_config_changes", "Configuration frames that changed the binding",
+                                      registry=r)
+        self.sink_dropped = Counter("dse_sink_dropped", "Records dropped because a sink queue was full",
+                                    ["stage"], registry=r)
+        self.generators_bound = Gauge("dse_generators_bound", "Generators bound to the stream", registry=r)
+        for reason in REJECT_REASONS:
+            self.frames_rejected.labels(reason)
+        for stage in STAGES:
+            self.stage.labels(stage)
+        for sink in SINKS:
+            self.sink_dropped.labels(sink)
+        self._stage = {s: self.stage.labels(s) for s in STAGES}
+        self._rejected = {s: self.frames_rejected.labels(s) for s in REJECT_REASONS}
+        self._per_gen: dict[tuple[str, str], tuple] = {}
+        self._truth: dict[str, tuple] = {}
+        self._invalid: dict[str, Counter] = {}
+        self.set_connection("connecting")
+        self._server = None
+
+    # -- labels bound once
+
+    def bind_generators(self, pairs: Iterable[tuple[str, str]]) -> None:
+        """Creates the label children for each ``(generator, filter)`` pair."""
+        for gen, flt in pairs:
+            if (gen, flt) in self._per_gen:
+                continue
+            self._per_gen[(gen, flt)] = (
+                tuple(self.state.labels(gen, flt, s) for s in STATE_NAMES),
+                tuple(self.variance.labels(gen, flt, s) for s in STATE_NAMES),
+                self.nis.labels(gen, flt),
+                tuple(self.mse.labels(gen, flt, s) for s in STATE_NAMES),
+            )
+            if gen not in self._truth:
+                self._truth[gen] = tuple(self.truth.labels(gen, s) for s in STATE_NAMES)
+                self._invalid[gen] = self.invalid.labels(gen)
+
+    # -- updates
+
+    def rejected(self, kind: str, n: int = 1) -> None:
+        self._rejected.get(kind, self._rejected["other"]).inc(n)
+        self.frames_received.inc(n)
+
+    def set_connection(self, state: str) -> None:
+        state = state if state in CONNECTION_STATES else "disconnected"
+        for s in CONNECTION_STATES:
+            self.connection.labels(s).set(1.0 if s == state else 0.0)
+
+    def observe_stage(self, stage: str, seconds: float) -> None:
+        self._stage[stage].observe(seconds)
+
+    def publish_estimate(self, gen: str, flt: str, mean: Sequence[float], var: Sequence[float], nis: float,
+                         mse: Sequence[float] | None) -> None:
+        states, variances, nis_g, mse_g = self._per_gen[(gen, flt)]
+        for k in range(len(STATE_NAMES)):
+            states[k].set(mean[k])
+            variances[k].set(var[k])
+        if not math.isnan(nis):
+            nis_g.set(nis)
+        if mse is not None:
+            for k in range(len(STATE_NAMES)):
+                if not math.isnan(mse[k]):
+                    mse_g[k].set(mse[k])
+
+    def publish_truth(self, gen: str, truth: Sequence[float]) -> None:
+        gauges = self._truth.get(gen)
+        if gauges is None:
+            return
+        for k in range(len(STATE_NAMES)):
+            if not math.isnan(truth[k]):
+                gauges[k].set(truth[k])
+
+    def count_invalid(self, gen: str) -> None:
+        c = self._invalid.get(gen)
+        if c is not None:
+            c.inc()
+
+    # -- HTTP
+
+    def serve(self, host: str, port: int) -> int:
+        """Starts the HTTP endpoint (``/metrics``) in a daemon thread; returns the bound port."""
+        server, _thread = start_http_server(port, addr=host, registry=self.registry)
+        self._server = server
+        return int(server.server_address[1])
+
+    def close(self) -> None:
+        if self._server is not None:
+            self._server.shutdown()
+            self._server.server_close()
+            self._server = None

@@ -1,0 +1,421 @@
+"""One data frame's way through the estimator, with no I/O and no clock: frame -> estimates.
+
+For each bound generator: the frame's phasors become a :class:`Measurement` (``S = V conj(I)`` in per unit),
+the configured noise is added to ``[Pt, Qt]``, and every filter predicts across the interval since its last
+frame (taken from the frames' own timestamps) and updates. The daemon calls :meth:`Pipeline.process` for
+every frame it keeps and :meth:`Pipeline.skip` for a stale frame it drops when it is behind.
+
+Rules, stream-wide unless said otherwise (counted in :class:`Counts`):
+
+- a frame whose timestamp equals the newest seen is a duplicate, one older is out of order: both dropped;
+- a timestamp gap of ``n`` missing frames becomes ``n + 1`` prediction steps of one frame period each,
+  then one update (the missing frames are counted, and so is the gap);
+- a gap longer than ``timing.max_gap_s``, a jump back in time of more than that, a reconnect or a
+  configuration change reinitialises the filters from the next ``timing.init_frames`` good frames
+  (equilibrium behind their averaged P, Q, Vt and theta);
+- a block whose STAT flags invalid data, or a NaN in a needed channel, predicts without an update;
+- the running MSE against the truth channels is a mean over the frames with an update since the last
+  initialisation (delta's error wrapped into [-pi, pi)).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dse_stream.estimation.model import N_STATES, STATE_NAMES, equilibrium, wrap_angle
+from dse_stream.service.config import Binding, BoundGenerator, FilterSpec, NoiseSpec, ServiceConfig, bind
+
+# ------------------------------------------------------------------------------- adapters to the core
+
+
+def build_noise(spec: NoiseSpec) -> Any | None:
+    """The estimation core's noise model for ``spec`` (None for ``kind == "none"``)."""
+    from dse_stream.estimation import noise
+
+    if spec.kind == "none":
+        return None
+    if spec.kind == "preset":
+        return noise.noise_preset(spec.preset)
+    if spec.kind == "table":
+        return noise.noise_from_dict(dict(spec.table))
+    path = Path(spec.path)
+    text = path.read_text(encoding="utf-8")
+    data = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
+    return noise.noise_from_dict(data)
+
+
+class NoiseSource:
+    """Seeded noise for one generator's ``[Pt, Qt]``; ``None`` model means no noise."""
+
+    def __init__(self, model: Any | None, seed: int) -> None:
+        self.model = model
+        self.rng = np.random.default_rng(seed)
+
+    def apply(self, pq: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Returns ``(noisy [Pt, Qt], lost)``; ``lost`` is the model's simulated packet loss."""
+        if self.model is None:
+            return pq, False
+        from dse_stream.estimation import noise
+
+        return noise.apply_noise(self.model, pq, self.rng)
+
+
+def build_filter(spec: FilterSpec, bound: BoundGenerator, x0: np.ndarray, u0: np.ndarray, seed: int) -> Any:
+    """A filter of the estimation core for one generator, started at ``x0`` ``(4,)``."""
+    from dse_stream.estimation import filters
+
+    settings = dict(spec.settings)
+    settings.setdefault("seed", seed)
+    return filters.make_filter(spec.kind, bound.spec.machine, x0, paper_form=bound.spec.paper_form, **settings)
+
+
+# ------------------------------------------------------------------------------- records
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One generator's quantities in one frame, per unit on the system base.
+
+    ``t`` PMU timestamp (s since the epoch); ``pt``, ``qt`` terminal power (pu); ``vt`` (pu) and ``theta`` (rad)
+    the terminal voltage; ``tm``, ``efd`` the inputs (pu); ``truth`` ``(4,)`` the true states where the
+    stream carries them (NaN elsewhere); ``valid`` false when the block's STAT flags bad data or a needed
+    value is missing.
+    """
+
+    t: float
+    pt: float
+    qt: float
+    vt: float
+    theta: float
+    tm: float
+    efd: float
+    truth: np.ndarray
+    valid: bool
+
+    @property
+    def inputs(self) -> np.ndarray:
+        """``[Tm, Efd, Vt, theta]`` ``(4,)``."""
+        return np.array([self.tm, self.efd, self.vt, self.theta])
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """One filter's output for one generator at one frame.
+
+    ``mean`` and ``var`` ``(4,)`` (the covariance diagonal) in the units of STATE_NAMES; ``nis`` the
+    normalised innovation squared of the update (NaN without one); ``sq_err`` and ``mse`` ``(4,)`` against
+    the truth (None without truth channels).
+    """
+
+    t: float
+    generator: str
+    filter: str
+    mean: np.ndarray
+    var: np.ndarray
+    nis: float
+    updated: bool
+    predict_steps: int
+    sq_err: np.ndarray | None
+    mse: np.ndarray | None
+
+
+@dataclass
+class GeneratorFrame:
+    """What one frame did for one generator."""
+
+    generator: str
+    measurement: Measurement
+    noisy_pq: np.ndarray  # (2,) the [Pt, Qt] the filters saw
+    estimates: list[Estimate]
+    status: str  # "estimated" | "predicted" (no update) | "initialising"
+
+
+@dataclass
+class FrameOutcome:
+    """What one frame did: ``status`` is one of STATUSES; ``generators`` is empty unless processed."""
+
+    t: float
+    status: str
+    missing_before: int = 0
+    generators: list[GeneratorFrame] = field(default_factory=list)
+
+
+STATUSES = ("processed", "skipped", "duplicate", "out_of_order", "unbound")
+
+
+@dataclass
+class Counts:
+    """Stream-wide frame accounting since the pipeline was made."""
+
+    processed: int = 0
+    skipped: int = 0
+    duplicate: int = 0
+    out_of_order: int = 0
+    unbound: int = 0  # data frames before any usable binding
+    gaps: int = 0
+    missing: int = 0  # frames missing inside gaps
+    invalid: int = 0  # generator-frames with bad STAT or NaN (predicted only)
+    lost: int = 0  # generator-frames dropped by the noise model's simulated packet loss
+    reinitialised: int = 0
+    filter_errors: int = 0
+
+
+# ------------------------------------------------------------------------------- the pipeline
+
+
+def measurement_of(frame: Any, g: BoundGenerator) -> Measurement:
+    """Reads generator ``g``'s block of a data frame into a Measurement (per unit)."""
+    spec = g.spec
+    block = frame.pmus[g.block]
+    v = complex(block.phasors[g.v_index]) / spec.v_base
+    i = complex(block.phasors[g.i_index]) / spec.i_base
+    s = v * i.conjugate()
+    analogs = block.analogs
+    tm = spec.tm.constant if g.tm_index is None else float(analogs[g.tm_index])
+    efd = spec.efd.constant if g.efd_index is None else float(analogs[g.efd_index])
+    truth = np.array([math.nan if k is None else float(analogs[k]) for k in g.truth_index])
+    values = (s.real, s.imag, abs(v), tm, efd)
+    valid = all(math.isfinite(x) for x in values) and not _stat_bad(block.stat)
+    return Measurement(t=float(frame.time.seconds), pt=s.real, qt=s.imag, vt=abs(v),
+                       theta=math.atan2(v.imag, v.real), tm=tm, efd=efd, truth=truth, valid=valid)
+
+
+def _stat_bad(stat: Any) -> bool:
+    """True when STAT's data-error bits (15-14) say the block's data are not good."""
+    if isinstance(stat, int):
+        return bool(stat & 0xC000)
+    code = getattr(stat, "data_error", 0)
+    return bool(code) if isinstance(code, int) else bool(getattr(code, "value", 0))
+
+
+class _Track:
+    """One generator's filters and bookkeeping."""
+
+    def __init__(self, bound: BoundGenerator, noise_model: Any | None, seed: int) -> None:
+        self.bound = bound
+        self.noise = NoiseSource(noise_model, seed)
+        self.filter_seed = seed
+        self.filters: dict[str, Any] = {}
+        self.init_buffer: list[Measurement] = []
+        self.last_t: float | None = None
+        self.last_u: np.ndarray | None = None
+        self.sq_sum: dict[str, np.ndarray] = {}
+        self.n_scored: dict[str, int] = {}
+
+    def reset(self) -> None:
+        self.filters = {}
+        self.init_buffer = []
+        self.last_t = None
+        self.last_u = None
+        self.sq_sum = {}
+        self.n_scored = {}
+
+
+class Pipeline:
+    """The estimator's per-frame core. Not thread-safe; one instance per stream.
+
+    ``bind(cfg_frame)`` must be called with the stream's configuration frame before data frames are
+    processed (and again when it changes); frames before that are counted as ``unbound``.
+    """
+
+    def __init__(self, config: ServiceConfig) -> None:
+        self.config = config
+        self.counts = Counts()
+        self.binding: Binding | None = None
+        self.tracks: list[_Track] = []
+        self._noise_model = build_noise(config.noise)
+        self._last_seen: float | None = None
+
+    # -- configuration
+
+    def bind(self, cfg_frame: Any) -> Binding:
+        """(Re)binds the channels to ``cfg_frame``; all filters restart from the next good frames."""
+        self.binding = bind(self.config, cfg_frame)
+        base = self.config.noise.seed
+        self.tracks = [_Track(g, self._noise_model, base + 1000 * (i + 1))
+                       for i, g in enumerate(self.binding.generators)]
+        self._last_seen = None
+        self.counts.reinitialised += 1
+        return self.binding
+
+    def reset(self) -> None:
+        """After a reconnect: forget timing and restart the filters from the next good frames."""
+        for tr in self.tracks:
+            tr.reset()
+        self._last_seen = None
+        self.counts.reinitialised += 1
+
+    @property
+    def period_s(self) -> float:
+        return self.binding.period_s if self.binding else 1.0 / 60.0
+
+    # -- frames
+
+    def _order(self, t: float) -> str | None:
+        """Stream-wide ordering check: returns a drop status or None; updates the newest-seen time."""
+        last = self._last_seen
+        if last is not None:
+            if t == last:
+                return "duplicate"
+            if t < last:
+                if last - t > self.config.timing.max_gap_s:
+                    # The source restarted with an earlier clock (a replay loop, a PMU reboot): a new stream.
+                    self.reset()
+                    self._last_seen = t
+                    return None
+                return "out_of_order"
+        self._last_seen = t
+        return None
+
+    def skip(self, frame: Any) -> FrameOutcome:
+        """Drops a stale frame (the daemon is behind); the next processed frame predicts across it."""
+        t = float(frame.time.seconds)
+        status = self._order(t)
+        if status is None:
+            status = "skipped"
+        self._count(status)
+        return FrameOutcome(t=t, status=status)
+
+    def process(self, frame: Any) -> FrameOutcome:
+        """Runs one data frame through every bound generator's filters."""
+        t = float(frame.time.seconds)
+        if self.binding is None:
+            self._count("unbound")
+            return FrameOutcome(t=t, status="unbound")
+        status = self._order(t)
+        if status is not None:
+            self._count(status)
+            return FrameOutcome(t=t, status=status)
+        outcome = FrameOutcome(t=t, status="processed")
+        missing = 0
+        for tr in self.tracks:
+            gf, gap = self._process_track(tr, frame, t)
+            outcome.generators.append(gf)
+            missing = max(missing, gap)
+        if missing:
+            self.counts.gaps += 1
+            self.counts.missing += missing
+        outcome.missing_before = missing
+        self.counts.processed += 1
+        return outcome
+
+    def _count(self, status: str) -> None:
+        setattr(self.counts, status, getattr(self.counts, status) + 1)
+
+    def _process_track(self, tr: _Track, frame: Any, t: float) -> tuple[GeneratorFrame, int]:
+        g = tr.bound
+        m = measurement_of(frame, g)
+        z = np.array([m.pt, m.qt])
+        lost = False
+        if m.valid:
+            z, lost = tr.noise.apply(z)
+            if lost:
+                self.counts.lost += 1
+        else:
+            self.counts.invalid += 1
+        gap_frames = 0
+        if tr.last_t is not None:
+            dt = t - tr.last_t
+            steps = max(1, int(round(dt / self.period_s)))
+            if dt > self.config.timing.max_gap_s:
+                tr.reset()
+                self.counts.reinitialised += 1
+            else:
+                gap_frames = steps - 1
+        if not tr.filters:
+            if m.valid and not lost:
+                tr.init_buffer.append(m)
+                if len(tr.init_buffer) >= self.config.timing.init_frames:
+                    self._initialise(tr)
+            return GeneratorFrame(g.name, m, z, [], "initialising"), gap_frames
+        steps = gap_frames + 1
+        dt_step = (t - tr.last_t) / steps
+        u_new = m.inputs if m.valid else tr.last_u
+        do_update = m.valid and not lost
+        estimates = []
+        for name, flt in tr.filters.items():
+            try:
+                for _ in range(steps):
+                    flt.predict(u_new, dt_step)
+                nis = math.nan
+                if do_update:
+                    flt.update(z, u_new)
+                    nis = _nis(flt)
+            except Exception:  # a filter must never take the service down; it restarts instead
+                self.counts.filter_errors += 1
+                tr.reset()
+                return GeneratorFrame(g.name, m, z, [], "initialising"), gap_frames
+            mean = np.array(flt.mean, dtype=float).reshape(N_STATES)
+            var = np.diag(np.asarray(flt.cov, dtype=float).reshape(N_STATES, N_STATES)).copy()
+            sq = mse = None
+            if do_update and g.has_truth:
+                err = mean - m.truth
+                err[0] = wrap_angle(err[0])
+                sq = err * err
+                acc = tr.sq_sum.setdefault(name, np.zeros(N_STATES))
+                acc += np.nan_to_num(sq, nan=0.0)
+                tr.n_scored[name] = tr.n_scored.get(name, 0) + 1
+                mse = np.where(np.isnan(m.truth), np.nan, acc / tr.n_scored[name])
+            estimates.append(Estimate(t, g.name, name, mean, var, nis, do_update, steps, sq, mse))
+        tr.last_t = t
+        tr.last_u = u_new
+        return GeneratorFrame(g.name, m, z, estimates, "estimated" if do_update else "predicted"), gap_frames
+
+    def _initialise(self, tr: _Track) -> None:
+        ms = tr.init_buffer
+        pt = float(np.mean([m.pt for m in ms]))
+        qt = float(np.mean([m.qt for m in ms]))
+        vt = float(np.mean([m.vt for m in ms]))
+        theta = float(np.angle(np.mean([np.exp(1j * m.theta) for m in ms])))
+        x0, _, _ = equilibrium(pt, qt, vt, theta, tr.bound.spec.machine)
+        last = ms[-1]
+        u0 = last.inputs
+        tr.filters = {spec.name: build_filter(spec, tr.bound, x0, u0, tr.filter_seed + k)
+                      for k, spec in enumerate(tr.bound.spec.filters)}
+        tr.last_t = last.t
+        tr.last_u = u0
+        tr.init_buffer = []
+
+
+def _nis(flt: Any) -> float:
+    health = getattr(flt, "health", None)
+    if health is None:
+        return math.nan
+    value = health.get("nis") if isinstance(health, dict) else getattr(health, "nis", math.nan)
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+class StaleGate:
+    """Decides when the daemon is behind: a frame is stale when a newer one is already waiting and its
+    lag exceeds ``stale_after_s``.
+
+    The lag is the data age (receive wall time minus PMU timestamp) less the smallest age seen since the
+    last :meth:`reset`, so a constant clock offset between PMU and host (or a replayed capture) does not
+    count as being behind.
+    """
+
+    def __init__(self, stale_after_s: float) -> None:
+        self.stale_after_s = stale_after_s
+        self.min_age: float | None = None
+
+    def reset(self) -> None:
+        self.min_age = None
+
+    def lag(self, age_s: float) -> float:
+        if self.min_age is None or age_s < self.min_age:
+            self.min_age = age_s
+        return age_s - self.min_age
+
+    def is_stale(self, age_s: float, newer_waiting: bool) -> bool:
+        lag = self.lag(age_s)
+        return newer_waiting and lag > self.stale_after_s

@@ -1,0 +1,144 @@
+"""The Rerun dashboard, fed from a worker thread (never from the estimation path).
+
+Entity layout, all on the ``pmu_time`` timeline (the frames' own timestamps):
+
+- ``/{gen}/state/{delta|omega|eq1|ed1}/{truth|<filter>}``   the states (rad, pu, pu, pu)
+- ``/{gen}/sq_err/{state}/{filter}``                        squared error against the truth
+- ``/{gen}/power/{P|Q}/{raw|noisy}``                        terminal P and Q (pu) as decoded and as filtered
+- ``/timing/processing_ms`` and ``/timing/deadline_ms``     per-frame processing time against the deadline
+
+The blueprint has one tab per generator: a grid of the four states, a grid of their squared errors, P, Q and
+the processing time. Records are batched in the worker and sent with ``send_columns``.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import defaultdict
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from dse_stream.estimation.model import STATE_NAMES, STATE_UNITS
+from dse_stream.service.pipeline import FrameOutcome
+
+log = logging.getLogger(__name__)
+
+TIMELINE = "pmu_time"
+
+
+@dataclass(frozen=True)
+class ViewerFrame:
+    """What the viewer needs from one frame: its outcome and its processing time (s)."""
+
+    outcome: FrameOutcome
+    processing_s: float
+
+
+@dataclass(frozen=True)
+class ViewerLayout:
+    """Sent when the binding changes: rebuilds the blueprint."""
+
+    generators: tuple[str, ...]
+    filters: tuple[str, ...]
+    deadline_s: float
+
+
+def blueprint(generators: tuple[str, ...], filters: tuple[str, ...]) -> Any:
+    """One tab per generator: states, squared errors, P and Q, and processing time."""
+    import rerun.blueprint as rrb
+
+    tabs = []
+    for g in generators:
+        states = [rrb.TimeSeriesView(origin=f"/{g}/state/{s}", name=f"{g} {s} ({u})")
+                  for s, u in zip(STATE_NAMES, STATE_UNITS, strict=True)]
+        errors = [rrb.TimeSeriesView(origin=f"/{g}/sq_err/{s}", name=f"{g} {s} squared error")
+                  for s in STATE_NAMES]
+        bottom = [rrb.TimeSeriesView(origin=f"/{g}/power/P", name=f"{g} P (pu) raw and noisy"),
+                  rrb.TimeSeriesView(origin=f"/{g}/power/Q", name=f"{g} Q (pu) raw and noisy"),
+                  rrb.TimeSeriesView(origin="/timing", name="processing time (ms) vs deadline")]
+        tabs.append(rrb.Vertical(rrb.Grid(*states, grid_columns=2), rrb.Grid(*errors, grid_columns=4),
+                                 rrb.Horizontal(*bottom), row_shares=[3, 1, 1.5], name=g))
+    return rrb.Blueprint(rrb.Tabs(*tabs), collapse_panels=True)
+
+
+class RerunSink:
+    """A :class:`~dse_stream.service.sinks.Sink` that logs to a Rerun recording.
+
+    ``rrd``: a file path; ``grpc``: a viewer's gRPC URL; ``web_port``: serve gRPC and the web viewer on this
+    machine (Rerun binds its own sockets; see docs/operations.md). Any combination may be given.
+    """
+
+    def __init__(self, rrd: str = "", grpc: str = "", web_port: int | None = None,
+                 application_id: str = "dse-stream") -> None:
+        import rerun as rr
+
+        self.rr = rr
+        self.rec = rr.RecordingStream(application_id)
+        sinks = []
+        if rrd:
+            sinks.append(rr.FileSink(rrd))
+        if grpc:
+            sinks.append(rr.GrpcSink(grpc))
+        self.web_url = ""
+        if web_port is not None:
+            url = self.rec.serve_grpc()
+            rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=url)
+            self.web_url = f"http://127.0.0.1:{web_port}/?url={url}"
+        if sinks:
+            if web_port is not None:
+                log.warning("rerun: the web viewer replaces the other rerun sinks in this version; "
+                            "only the web viewer is fed")
+            else:
+                self.rec.set_sinks(*sinks)
+        self.deadline_s = 1.0 / 60.0
+        self.samples: dict[str, int] = defaultdict(int)
+
+    def write(self, batch: list[Any]) -> None:
+        rr = self.rr
+        series: dict[str, tuple[list[float], list[float]]] = defaultdict(lambda: ([], []))
+
+        def add(path: str, t: float, v: float) -> None:
+            ts, vs = series[path]
+            ts.append(t)
+            vs.append(v)
+
+        for item in batch:
+            if isinstance(item, ViewerLayout):
+                self._flush(series)
+                series.clear()
+                self.deadline_s = item.deadline_s
+                self.rec.send_blueprint(blueprint(item.generators, item.filters))
+                continue
+            o = item.outcome
+            t = o.t
+            add("timing/processing_ms", t, item.processing_s * 1e3)
+            add("timing/deadline_ms", t, self.deadline_s * 1e3)
+            for gf in o.generators:
+                g = gf.generator
+                m = gf.measurement
+                add(f"{g}/power/P/raw", t, m.pt)
+                add(f"{g}/power/Q/raw", t, m.qt)
+                add(f"{g}/power/P/noisy", t, float(gf.noisy_pq[0]))
+                add(f"{g}/power/Q/noisy", t, float(gf.noisy_pq[1]))
+                for k, s in enumerate(STATE_NAMES):
+                    if not np.isnan(m.truth[k]):
+                        add(f"{g}/state/{s}/truth", t, float(m.truth[k]))
+                for e in gf.estimates:
+                    for k, s in enumerate(STATE_NAMES):
+                        add(f"{g}/state/{s}/{e.filter}", t, float(e.mean[k]))
+                        if e.sq_err is not None and not np.isnan(e.sq_err[k]):
+                            add(f"{g}/sq_err/{s}/{e.filter}", t, float(e.sq_err[k]))
+        self._flush(series)
+
+    def _flush(self, series: dict[str, tuple[list[float], list[float]]]) -> None:
+        rr = self.rr
+        for path, (ts, vs) in series.items():
+            self.rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, timestamp=np.asarray(ts))],
+                                  columns=rr.Scalars.columns(scalars=np.asarray(vs)))
+            self.samples[path] += len(ts)
+
+    def close(self) -> None:
+        self.rec.flush()
+        self.rec.disconnect()

@@ -1,0 +1,402 @@
+"""The PMU: simulated quantities -> what a PMU reports -> C37.118 configuration, header and data frames.
+
+One data stream (IDCODE ``PmuSettings.idcode``, default 1) with one PMU block per generator bus ``k``
+(block IDCODE ``10 + k``, station ``"GEN{k}"``). Each block carries:
+
+- phasors ``V`` (positive-sequence phase-to-neutral voltage at the generator bus, volts) and ``I`` (current
+  injected by the generator into the network, amps), absolute phase against the nominal-frequency reference
+  (the simulator's network angle frame);
+- FREQ (Hz) and DFREQ (ROCOF, Hz/s), from the rate of change of the bus voltage's absolute phase angle:
+  ``f = f0 + (d theta/dt) / 2 pi``, ``ROCOF = (d^2 theta/dt^2) / 2 pi``, by central differences over one
+  integration step either side of the reporting instant (the simulation runs one step ahead of the frame);
+- analogs ``TM`` (pu), ``EFD`` (pu), ``DELTA`` (rad), ``DOMEGA`` (pu), ``EQ1`` (pu), ``ED1`` (pu): the
+  estimator's inputs and the true dynamic states, so estimates can be scored live.
+
+Reporting instants are on the UTC grid: frame ``k`` of a stream that starts at the whole second ``soc0`` is
+stamped ``soc0 + k / rate`` with TIME_BASE 1e6 and FRACSEC rounded to the microsecond (0, 16667, 33333, ...
+at 60 frames/s); time quality "locked" (code 0, STAT sync bit clear).
+
+Integer format (``data_format="int"``): 16-bit rectangular phasors scaled by PHUNIT (10^-5 V or A per bit,
+full scale 2 pu voltage / 4 pu current), 16-bit FREQ (mHz deviation) and DFREQ (0.01 Hz/s). The analogs stay
+32-bit float even then: CFG-1/CFG-2's ANUNIT is an *integer* factor per bit, which cannot give the per-unit
+states a usable resolution in 16 bits.
+"""
+
+from __future__ import annotations
+
+import math
+import uuid
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dse_stream.c37118.frames import (
+    INFINITY,
+    AnalogChannel,
+    ConfigFrame,
+    DataFrame,
+    Format,
+    HeaderFrame,
+    PhasorChannel,
+    PmuConfig,
+    PmuData,
+    Stat,
+    Timestamp,
+)
+
+RATES: tuple[int, ...] = (1, 2, 5, 10, 12, 15, 20, 25, 30, 50, 60, 120, 240)
+"""Reporting rates (frames/s) the emulator offers: C37.118.1's rates for a 60 Hz system (10, 12, 15, 20,
+30, 60; 120 and 240 from the 2014 amendment), the slow rates 1, 2 and 5 that GTNET-PMU setups also offer,
+and 25 and 50 (the 50 Hz-system rates). 60 is the paper's rate, 30 its alternative. FRACSEC of frame k in a
+second is round(k * 1e6 / rate), rounded to the microsecond where the rate does not divide 10^6."""
+
+DEFAULT_RATE = 60
+TIME_BASE = 1_000_000
+S_BASE_VA = 100e6
+F_NOMINAL = 60.0
+MAX_STEP = 1.0 / 600.0
+"""Largest integration step (s): the step is the reporting interval divided by a whole number."""
+
+GEN_BUS_KV: dict[int, float] = {1: 16.5, 2: 18.0, 3: 13.8}
+"""Generator bus nominal voltages, kV line-to-line (the shared convention; same as the grid data)."""
+
+ANALOG_NAMES: tuple[str, ...] = ("TM", "EFD", "DELTA", "DOMEGA", "EQ1", "ED1")
+ANALOG_UNITS: tuple[str, ...] = ("pu", "pu", "rad", "pu", "pu", "pu")
+ANALOG_MEANINGS: tuple[str, ...] = (
+    "mechanical torque (= power) input, pu on 100 MVA",
+    "field voltage, pu",
+    "rotor angle against the nominal-frequency reference, electrical rad",
+    "rotor speed deviation, pu of nominal speed",
+    "q-axis transient voltage e'q, pu",
+    "d-axis transient voltage e'd, pu",
+)
+PHASOR_NAMES: tuple[str, ...] = ("V", "I")
+
+V_FULL_SCALE_PU = 2.0
+I_FULL_SCALE_PU = 4.0
+
+
+def voltage_base(kv: float) -> float:
+    """Phase-to-neutral base voltage in volts for a bus of ``kv`` kV line-to-line."""
+    return kv * 1e3 / math.sqrt(3.0)
+
+
+def current_base(kv: float) -> float:
+    """Base current in amps on the 100 MVA system base for a bus of ``kv`` kV line-to-line."""
+    return S_BASE_VA / (math.sqrt(3.0) * kv * 1e3)
+
+
+def check_rate(rate: int) -> int:
+    """``rate`` if it is one of :data:`RATES`, else ``ValueError`` listing the choices."""
+    if not isinstance(rate, int) or rate not in RATES:
+        raise ValueError(f"reporting rate {rate!r} frames/s is not offered; choose one of "
+                         f"{', '.join(map(str, RATES))}")
+    return rate
+
+
+def integration_step(rate: int, max_step: float = MAX_STEP) -> tuple[float, int]:
+    """``(dt, steps_per_frame)``: the largest step <= ``max_step`` that divides the reporting interval."""
+    interval = 1.0 / check_rate(rate)
+    if not (max_step > 0 and math.isfinite(max_step)):
+        raise ValueError(f"max_step must be a positive number of seconds, got {max_step!r}")
+    steps = max(1, math.ceil(interval / max_step - 1e-9))
+    return interval / steps, steps
+
+
+def frame_timestamp(soc0: int, k: int, rate: int) -> Timestamp:
+    """Timestamp of frame ``k`` (0-based) of a stream whose frame 0 is at the whole UTC second ``soc0``."""
+    second, index = divmod(k, rate)
+    fraction = (index * TIME_BASE + rate // 2) // rate  # round half up: 0, 16667, 33333, 50000, ...
+    return Timestamp(soc=soc0 + second, fraction=fraction, time_base=TIME_BASE)
+
+
+@dataclass(frozen=True)
+class PmuSettings:
+    """What the emulated PMU reports and how.
+
+    ``lat_lon``: optional (latitude, longitude) in degrees per generator, written to CFG-3.
+    ``cfgcnt``: the configuration change count; bump it when the configuration changes.
+    """
+
+    idcode: int = 1
+    rate: int = DEFAULT_RATE
+    data_format: str = "float"
+    f0: float = F_NOMINAL
+    generators: tuple[int, ...] = (1, 2, 3)
+    bus_kv: dict[int, float] = field(default_factory=lambda: dict(GEN_BUS_KV))
+    lat_lon: dict[int, tuple[float, float]] | None = None
+    cfgcnt: int = 0
+    max_step: float = MAX_STEP
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.idcode, int) and 1 <= self.idcode <= 65534):
+            raise ValueError(f"stream IDCODE must be an integer in 1..65534, got {self.idcode!r}")
+        check_rate(self.rate)
+        if self.data_format not in ("float", "int"):
+            raise ValueError(f"data format must be 'float' or 'int', got {self.data_format!r}")
+        if self.f0 not in (50.0, 60.0):
+            raise ValueError(f"nominal frequency must be 50 or 60 Hz, got {self.f0!r}")
+        for g in self.generators:
+            if g not in self.bus_kv:
+                raise ValueError(f"no nominal voltage for generator bus {g}")
+            if 10 + g == self.idcode:
+                raise ValueError(f"stream IDCODE {self.idcode} collides with PMU block IDCODE {10 + g}")
+
+    def block_idcode(self, gen: int) -> int:
+        return 10 + gen
+
+    def station(self, gen: int) -> str:
+        return f"GEN{gen}"
+
+    @property
+    def is_float(self) -> bool:
+        return self.data_format == "float"
+
+
+# --- configuration -----------------------------------------------------------------------------------------
+
+def _phunit(base: float, full_scale_pu: float) -> int:
+    """PHUNIT (10^-5 V or A per bit) so that +-full scale fits a signed 16-bit rectangular component."""
+    return max(1, math.ceil(full_scale_pu * base / 32767 * 1e5))
+
+
+def _format(settings: PmuSettings) -> Format:
+    f = settings.is_float
+    return Format(phasor_float=f, polar=False, freq_float=f, analog_float=True)
+
+
+def pmu_configs(settings: PmuSettings, kind: int) -> tuple[PmuConfig, ...]:
+    """The PMU blocks of the stream for configuration frame ``kind`` (1, 2 or 3).
+
+    CFG-3 names carry the unit after the CFG-2 name (``"TM [pu]"``), so a reader that keys on the first
+    word finds the same channels in CFG-2 and CFG-3.
+    """
+    cfg3 = kind == 3
+    dt, _ = integration_step(settings.rate, settings.max_step)
+    blocks = []
+    for g in settings.generators:
+        kv = settings.bus_kv[g]
+        if settings.is_float:
+            vscale = iscale = 1.0
+        else:
+            vscale = _phunit(voltage_base(kv), V_FULL_SCALE_PU) * 1e-5
+            iscale = _phunit(current_base(kv), I_FULL_SCALE_PU) * 1e-5
+        phasors = (
+            PhasorChannel(name="V [V]" if cfg3 else "V", current=False, scale=vscale, component=1),
+            PhasorChannel(name="I [A]" if cfg3 else "I", current=True, scale=iscale, component=1),
+        )
+        analogs = tuple(
+            AnalogChannel(name=f"{n} [{u}]" if cfg3 else n, kind=0, scale=1.0)
+            for n, u in zip(ANALOG_NAMES, ANALOG_UNITS, strict=True)
+        )
+        lat, lon = (settings.lat_lon or {}).get(g, (INFINITY, INFINITY))
+        blocks.append(PmuConfig(
+            station=settings.station(g),
+            idcode=settings.block_idcode(g),
+            format=_format(settings),
+            phasors=phasors,
+            analogs=analogs,
+            digitals=(),
+            fnom=settings.f0,
+            cfgcnt=settings.cfgcnt,
+            g_pmu_id=uuid.uuid5(uuid.NAMESPACE_URL, f"pmu-emulator/{settings.idcode}/GEN{g}").bytes,
+            lat=lat,
+            lon=lon,
+            svc_class="P",
+            # FREQ/ROCOF span one integration step either side of the reporting instant; centred, no delay.
+            window=round(2 * dt * 1e6),
+            grp_dly=0,
+        ))
+    return tuple(blocks)
+
+
+def config_frame(settings: PmuSettings, kind: int = 2, time: Timestamp | None = None) -> ConfigFrame:
+    """CFG-1, CFG-2 or CFG-3 of the stream (``kind``); ``time`` defaults to SOC 0."""
+    if kind not in (1, 2, 3):
+        raise ValueError(f"configuration kind must be 1, 2 or 3, got {kind!r}")
+    return ConfigFrame(
+        kind=kind,
+        idcode=settings.idcode,
+        time=time or Timestamp(soc=0, fraction=0, time_base=TIME_BASE),
+        time_base=TIME_BASE,
+        data_rate=settings.rate,
+        pmus=pmu_configs(settings, kind),
+    )
+
+
+def header_text(settings: PmuSettings, description: str = "") -> str:
+    """The header frame's text: what the stream is, channel meanings and units."""
+    lines = [
+        f"pmu-emulator: WSCC 9-bus system (Anderson & Fouad numbering), simulated. Stream IDCODE "
+        f"{settings.idcode}, {settings.rate} frames/s, nominal {settings.f0:g} Hz, {settings.data_format} "
+        f"format, TIME_BASE {TIME_BASE}.",
+    ]
+    if description:
+        lines.append(description)
+    for g in settings.generators:
+        kv = settings.bus_kv[g]
+        lines.append(f"PMU GEN{g} (IDCODE {settings.block_idcode(g)}): generator {g} terminal bus {g}, "
+                     f"{kv:g} kV; V base {voltage_base(kv):.2f} V, I base {current_base(kv):.2f} A "
+                     f"(100 MVA).")
+    lines.append("Phasors: V = positive-sequence phase-to-neutral bus voltage (V); I = current injected by "
+                 "the generator (A); absolute phase against the nominal-frequency reference.")
+    lines.append("FREQ/DFREQ from the rate of change of the voltage phase angle.")
+    lines.append("Analogs: " + "; ".join(f"{n} = {m} [{u}]" for n, m, u in
+                                         zip(ANALOG_NAMES, ANALOG_MEANINGS, ANALOG_UNITS, strict=True)))
+    return "\n".join(lines)
+
+
+def header_frame(settings: PmuSettings, description: str = "") -> HeaderFrame:
+    return HeaderFrame(idcode=settings.idcode, time=Timestamp(soc=0, fraction=0, time_base=TIME_BASE),
+                       text=header_text(settings, description))
+
+
+# --- measurement -------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class PmuSample:
+    """What the PMU reports at one instant, arrays over the generators ``G`` (``settings.generators`` order).
+
+    ``voltage`` (G,) complex volts, ``current`` (G,) complex amps, ``freq`` (G,) Hz, ``rocof`` (G,) Hz/s,
+    ``analogs`` (G, 6) in the units of :data:`ANALOG_UNITS`; ``t`` is simulation time in seconds.
+    """
+
+    t: float
+    voltage: np.ndarray
+    current: np.ndarray
+    freq: np.ndarray
+    rocof: np.ndarray
+    analogs: np.ndarray
+
+
+def _bases(settings: PmuSettings) -> tuple[np.ndarray, np.ndarray]:
+    kv = np.array([settings.bus_kv[g] for g in settings.generators])
+    return kv * 1e3 / math.sqrt(3.0), S_BASE_VA / (math.sqrt(3.0) * kv * 1e3)
+
+
+def measure(before, at, after, dt: float, settings: PmuSettings) -> PmuSample:
+    """PMU quantities at ``at.t`` from three consecutive simulation snapshots ``dt`` seconds apart.
+
+    ``before`` may be ``None`` (the first frame): the backward difference is then taken equal to the
+    forward one.
+
+    Each snapshot has ``t``, ``gen_voltage`` and ``gen_current`` (3,) complex pu, ``states`` (3, 4),
+    ``tm`` and ``efd`` (3,). FREQ and ROCOF are central differences of the voltage's absolute phase angle;
+    the angle differences are taken as ``angle(v1 * conj(v0))`` so wrapping at +-pi does not matter.
+    """
+    idx = [g - 1 for g in settings.generators]
+    vb, ib = _bases(settings)
+    v1 = np.asarray(at.gen_voltage)[idx]
+    v2 = np.asarray(after.gen_voltage)[idx]
+    ahead = np.angle(v2 * np.conj(v1))
+    if before is None:  # the first frame: nothing before it, take the forward difference for both sides
+        back = ahead
+    else:
+        back = np.angle(v1 * np.conj(np.asarray(before.gen_voltage)[idx]))
+    two_pi = 2.0 * math.pi
+    freq = settings.f0 + (back + ahead) / (2.0 * dt) / two_pi
+    rocof = (ahead - back) / (dt * dt) / two_pi
+    states = np.asarray(at.states)[idx]
+    analogs = np.column_stack((np.asarray(at.tm)[idx], np.asarray(at.efd)[idx], states))
+    return PmuSample(
+        t=float(at.t),
+        voltage=v1 * vb,
+        current=np.asarray(at.gen_current)[idx] * ib,
+        freq=freq,
+        rocof=rocof,
+        analogs=analogs,
+    )
+
+
+def sample_power(sample: PmuSample, settings: PmuSettings) -> np.ndarray:
+    """``(G, 2)`` [P, Q] in pu injected by each generator, from the phasors: S = V conj(I) / S_base / 3."""
+    s = 3.0 * sample.voltage * np.conj(sample.current) / S_BASE_VA
+    return np.column_stack((s.real, s.imag))
+
+
+def data_frame(settings: PmuSettings, sample: PmuSample, time: Timestamp) -> DataFrame:
+    """The C37.118 data frame for ``sample`` stamped ``time``."""
+    blocks = tuple(
+        PmuData(
+            stat=Stat(),
+            phasors=(complex(sample.voltage[i]), complex(sample.current[i])),
+            freq=float(sample.freq[i]),
+            rocof=float(sample.rocof[i]),
+            analogs=tuple(float(a) for a in sample.analogs[i]),
+            digitals=(),
+        )
+        for i in range(len(settings.generators))
+    )
+    return DataFrame(idcode=settings.idcode, time=time, pmus=blocks)
+
+
+# --- the simulation seen through the PMU --------------------------------------------------------------------
+
+class PmuSampler:
+    """Steps a simulation and returns the PMU quantities at each reporting instant ``k / rate``.
+
+    ``simulation`` is a ``pmu_emulator.grid.Simulation`` at its first step whose ``dt`` is
+    ``integration_step(rate)[0]``; ``runner`` (optional) is a ``pmu_emulator.scenario.ScenarioRunner`` on
+    the same simulation, whose events are applied on the step nearest to their time. After :meth:`next`
+    returns frame ``k`` the simulation stands at ``t_k + dt`` (the step ahead that the central differences
+    need), so a change made between two calls (a load-change command) takes effect from that step on.
+    """
+
+    def __init__(self, simulation, settings: PmuSettings, runner=None) -> None:
+        self.dt, self.steps_per_frame = integration_step(settings.rate, settings.max_step)
+        if abs(simulation.dt - self.dt) > 1e-12 * self.dt:
+            raise ValueError(f"simulation step {simulation.dt!r} s is not the PMU's integration step "
+                             f"{self.dt!r} s for {settings.rate} frames/s")
+        if simulation.steps_taken != 0:
+            raise ValueError("the simulation must start at its first step")
+        self.simulation = simulation
+        self.settings = settings
+        self.runner = runner
+        self.k = 0  # the next frame to report
+        self._after = None
+
+    def _advance_to(self, n: int) -> None:
+        sim = self.simulation
+        if n <= sim.steps_taken:
+            return
+        if self.runner is None:
+            sim.step(n - sim.steps_taken)
+        else:
+            self.runner.advance((n - sim.steps_taken) * self.dt)
+
+    def next(self):
+        """``(k, sample, snapshot)`` for the next reporting instant; ``snapshot`` is the simulator's own."""
+        sim = self.simulation
+        n = self.k * self.steps_per_frame  # the step of the reporting instant
+        if self.k == 0:
+            if self.runner is not None:
+                self.runner.apply_due()
+            before = None
+        else:
+            self._advance_to(n - 1)
+            reuse = self._after is not None and self._after.t == sim.t
+            before = self._after if reuse else sim.snapshot()
+            self._advance_to(n)
+        at = sim.snapshot()
+        self._advance_to(n + 1)
+        after = sim.snapshot()
+        self._after = after
+        sample = measure(before, at, after, self.dt, self.settings)
+        k = self.k
+        self.k += 1
+        return k, sample, at
+
+
+def make_sampler(settings: PmuSettings, scenario=None, machine_model: str = "two-axis",
+                 governor: bool = True) -> PmuSampler:
+    """A fresh WSCC 9-bus simulation (equilibrium at t = 0) with ``scenario`` scheduled, seen by the PMU.
+
+    ``scenario``: a ``pmu_emulator.scenario.Scenario`` or ``None`` (no events).
+    """
+    from pmu_emulator.grid import Simulation
+    from pmu_emulator.scenario import ScenarioRunner
+
+    dt, _ = integration_step(settings.rate, settings.max_step)
+    sim = Simulation(machine_model=machine_model, governor=governor, dt=dt)
+    runner = ScenarioRunner(scenario, sim) if scenario is not None and scenario.items else None
+    return PmuSampler(sim, settings, runner)

@@ -1,0 +1,101 @@
+"""`pmu-emulator reproduce`: the paper's Monte Carlo experiment (Table I, figures 5-8), offline and in-process.
+
+This module owns only the command line; the experiment itself is in :mod:`pmu_emulator.experiment`.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+DEFAULT_RUNS = 100
+DEFAULT_SEED = 20190101
+DEFAULT_DURATION = 10.0
+QUICK_RUNS = 5
+
+
+def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add the ``reproduce`` subcommand to the ``pmu-emulator`` parser."""
+    parser = subparsers.add_parser(
+        "reproduce",
+        help="run the paper's experiment (UKF vs EnKF vs mixture-aware filter) offline and write a report",
+        description=(
+            "Simulate the WSCC 9-bus system with the bus-5 load trip at 3.5 s, take generator 2's PMU "
+            "quantities at 60 frames/s, add the paper's bimodal Gaussian-mixture noise to P and Q in each "
+            "Monte Carlo run, and run the UKF, the EnKF and the mixture-aware filter on the same noisy data. "
+            "Writes DIR/results.json, DIR/report.md and the figures (PNG)."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument("--runs", type=_positive_int, default=None,
+                        help=f"Monte Carlo runs of the main experiment (default {DEFAULT_RUNS}, "
+                             f"{QUICK_RUNS} with --quick)")
+    parser.add_argument("--seed", type=int, default=DEFAULT_SEED,
+                        help="master seed; every run's noise and filter seeds are derived from it")
+    parser.add_argument("--out", type=Path, default=Path("reproduction"),
+                        help="output directory for results.json, report.md and the PNG figures")
+    parser.add_argument("--duration", type=_positive_float, default=DEFAULT_DURATION,
+                        help="simulated seconds per run (the load trip is at 3.5 s)")
+    parser.add_argument("--quick", action="store_true",
+                        help=f"smoke test: {QUICK_RUNS} runs and no sensitivity study")
+    parser.add_argument("--sensitivity-runs", type=_positive_int, default=None,
+                        help="Monte Carlo runs per sensitivity cell (default: min(runs, 20))")
+    parser.add_argument("--no-sensitivity", action="store_true",
+                        help="skip the sensitivity study (ensemble size, R mis-specification, noise presets)")
+    parser.add_argument("--docs", type=Path, default=None,
+                        help="also write a Markdown copy of the report to this path with the figures "
+                             "copied next to it under figures/ (used for docs/reproduction.md)")
+    parser.add_argument("--no-progress", action="store_true",
+                        help="no progress bar even on a terminal")
+    parser.set_defaults(func=run)
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point of the subcommand: run the experiment and write the outputs; returns the exit code."""
+    from pmu_emulator.experiment.main import ExperimentConfig, run_experiment
+
+    runs = args.runs if args.runs is not None else (QUICK_RUNS if args.quick else DEFAULT_RUNS)
+    sensitivity = not (args.quick or args.no_sensitivity)
+    config = ExperimentConfig(
+        runs=runs,
+        seed=args.seed,
+        duration=args.duration,
+        sensitivity=sensitivity,
+        sensitivity_runs=args.sensitivity_runs if args.sensitivity_runs is not None else min(runs, 20),
+        progress=None if not args.no_progress else False,
+        invocation=_invocation(args, runs),
+    )
+    result = run_experiment(config, out_dir=args.out, docs_path=args.docs)
+    print(f"wrote {result.out_dir / 'results.json'}, {result.out_dir / 'report.md'} "
+          f"and {len(result.figures)} figures in {result.wall_time:.1f} s")
+    return 0
+
+
+def _invocation(args: argparse.Namespace, runs: int) -> str:
+    """The command line that reproduces this run exactly (every value spelled out)."""
+    parts = ["pmu-emulator reproduce", f"--runs {runs}", f"--seed {args.seed}", f"--duration {args.duration:g}"]
+    if args.quick:
+        parts.append("--quick")
+    if args.no_sensitivity:
+        parts.append("--no-sensitivity")
+    if args.sensitivity_runs is not None:
+        parts.append(f"--sensitivity-runs {args.sensitivity_runs}")
+    parts.append(f"--out {args.out}")
+    if args.docs is not None:
+        parts.append(f"--docs {args.docs}")
+    return " ".join(parts)
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text!r}")
+    return value
