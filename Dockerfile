@@ -14,6 +14,7 @@ ARG PIP_INSTALL_ARGS=""
 
 ENV VIRTUAL_ENV=/opt/dse-stream \
     PATH=/opt/dse-stream/bin:$PATH \
+    HOME=/home/dse \
     PYTHONUNBUFFERED=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     MPLCONFIGDIR=/tmp/matplotlib \
@@ -23,11 +24,13 @@ COPY . /src
 RUN python3 -m venv "$VIRTUAL_ENV" \
     && "$VIRTUAL_ENV/bin/pip" install --no-cache-dir $PIP_INSTALL_ARGS /src \
     && rm -rf /src \
-    && mkdir -p /data \
-    && chown 10001:10001 /data
+    && mkdir -p /data /home/dse \
+    && chown 10001:10001 /data /home/dse
 
 # An unprivileged user; /data is where the estimator writes its .rrd and estimate files.
 USER 10001:10001
+# Nobody can answer the Rerun viewer's first-run usage-data question inside a container: opt out.
+RUN rerun analytics disable
 WORKDIR /data
 VOLUME ["/data"]
 

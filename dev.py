@@ -3,6 +3,7 @@
 
     python3 dev.py demo [--duration S]     # the live demo: emulated PMU -> estimator -> viewer + metrics
     python3 dev.py test [PYTEST ARGS...]   # ruff check, then the test suite (arguments go to pytest)
+    python3 dev.py bench NAME [ARGS...]    # benchmarks/NAME.py with the [bench] extras (docs/benchmarks.md)
 
 Each command creates ``.venv`` next to this file (or reuses it) and installs the project into it from
 ``pyproject.toml`` (``pip install -e .[EXTRAS]``). The install is skipped while ``pyproject.toml`` and the
@@ -36,6 +37,7 @@ STAMP = VENV / "dev-install.json"
 MIN_PYTHON = (3, 11)
 TEST_EXTRAS = ("test",)
 DEMO_EXTRAS: tuple[str, ...] = ()
+BENCH_EXTRAS = ("bench",)
 
 
 class DevError(Exception):
@@ -130,6 +132,19 @@ def cmd_test(pytest_args: Sequence[str]) -> int:
     if ruff == 0 and code == 0:
         say("ruff check and pytest passed")
     return code or (1 if ruff else 0)
+
+
+# ------------------------------------------------------------------------------------------------ bench
+
+
+def cmd_bench(name: str, bench_args: Sequence[str]) -> int:
+    script = ROOT / "benchmarks" / f"{name.removesuffix('.py')}.py"
+    if not script.exists():
+        known = ", ".join(sorted(p.stem for p in (ROOT / "benchmarks").glob("*.py")))
+        raise DevError(f"no benchmark {script.relative_to(ROOT)}; there are: {known}")
+    ensure_env(BENCH_EXTRAS)
+    say(f"{script.relative_to(ROOT)} {' '.join(bench_args)}")
+    return subprocess.run([str(venv_python()), str(script), *bench_args], cwd=ROOT).returncode
 
 
 # ------------------------------------------------------------------------------------------------- demo
@@ -374,11 +389,17 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dev.py", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    t = sub.add_parser("test", help="ruff check, then pytest (every argument after 'test' goes to pytest)",
+    t = sub.add_parser("test", help="ruff check, then pytest (every argument after 'test' goes to pytest, "
+                                    "so `test --help` is pytest's help)",
                        description="Sets up .venv with the [test] extras, runs `ruff check .`, then pytest "
                                    "with the arguments given. Fails if pytest collects no test.")
     t.add_argument("pytest_args", nargs=argparse.REMAINDER,
                    help="passed to pytest as they are, e.g. -k codec -x")
+    b = sub.add_parser("bench", help="run benchmarks/NAME.py with the [bench] extras installed",
+                       description="Sets up .venv with the [bench] extras, runs benchmarks/NAME.py with the "
+                                   "arguments given (e.g. --json out/codec.json). See docs/benchmarks.md.")
+    b.add_argument("name", metavar="NAME", help="codec, filters, emulator or e2e")
+    b.add_argument("bench_args", nargs=argparse.REMAINDER, help="passed to the benchmark as they are")
     d = sub.add_parser("demo", help="the live demo on loopback: emulator, estimator, web viewer, metrics",
                        description="Starts `pmu-emulator serve` and `dse-stream run` on 127.0.0.1 with the "
                                    "paper's scenario and noise, serves the Rerun web viewer and the metrics "
@@ -404,10 +425,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
     try:
-        if args.command == "test":
-            return cmd_test(args.pytest_args)
+        # Everything after `test` (or `bench NAME`) belongs to pytest (or the benchmark), options included,
+        # which argparse's REMAINDER does not guarantee: dispatch those two before parsing.
+        if argv[:1] == ["test"]:
+            return cmd_test(argv[1:])
+        if argv[:1] == ["bench"] and len(argv) > 1 and not argv[1].startswith("-"):
+            return cmd_bench(argv[1], argv[2:])
+        args = build_parser().parse_args(argv)
         return cmd_demo(args)
     except DevError as exc:
         say(f"error: {exc}")

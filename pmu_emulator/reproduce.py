@@ -1,4 +1,4 @@
-"""`pmu-emulator reproduce`: the paper's Monte Carlo experiment (Table I, figures 5-8), offline and in-process.
+"""`pmu-emulator reproduce`: the paper's Monte Carlo experiment (Table I, figures 5-8), offline, in-process.
 
 This module owns only the command line; the experiment itself is in :mod:`pmu_emulator.experiment`.
 """
@@ -27,26 +27,52 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    parser.add_argument("--runs", type=_positive_int, default=None,
-                        help=f"Monte Carlo runs of the main experiment (default {DEFAULT_RUNS}, "
-                             f"{QUICK_RUNS} with --quick)")
-    parser.add_argument("--seed", type=int, default=DEFAULT_SEED,
-                        help="master seed; every run's noise and filter seeds are derived from it")
-    parser.add_argument("--out", type=Path, default=Path("reproduction"),
-                        help="output directory for results.json, report.md and the PNG figures")
-    parser.add_argument("--duration", type=_positive_float, default=DEFAULT_DURATION,
-                        help="simulated seconds per run (the load trip is at 3.5 s)")
-    parser.add_argument("--quick", action="store_true",
-                        help=f"smoke test: {QUICK_RUNS} runs and no sensitivity study")
-    parser.add_argument("--sensitivity-runs", type=_positive_int, default=None,
-                        help="Monte Carlo runs per sensitivity cell (default: min(runs, 20))")
-    parser.add_argument("--no-sensitivity", action="store_true",
-                        help="skip the sensitivity study (ensemble size, R mis-specification, noise presets)")
-    parser.add_argument("--docs", type=Path, default=None,
-                        help="also write a Markdown copy of the report to this path with the figures "
-                             "copied next to it under figures/ (used for docs/reproduction.md)")
-    parser.add_argument("--no-progress", action="store_true",
-                        help="no progress bar even on a terminal")
+    parser.add_argument(
+        "--runs",
+        type=_positive_int,
+        default=None,
+        help=f"Monte Carlo runs of the main experiment (default {DEFAULT_RUNS}, {QUICK_RUNS} with --quick)",
+    )
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=DEFAULT_SEED,
+        help="master seed; every run's noise and filter seeds are derived from it",
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("reproduction"),
+        help="output directory for results.json, report.md and the PNG figures",
+    )
+    parser.add_argument(
+        "--duration",
+        type=_positive_float,
+        default=DEFAULT_DURATION,
+        help="simulated seconds per run (the load trip is at 3.5 s)",
+    )
+    parser.add_argument(
+        "--quick", action="store_true", help=f"smoke test: {QUICK_RUNS} runs and no sensitivity study"
+    )
+    parser.add_argument(
+        "--sensitivity-runs",
+        type=_positive_int,
+        default=None,
+        help="Monte Carlo runs per sensitivity cell (default: min(runs, 20))",
+    )
+    parser.add_argument(
+        "--no-sensitivity",
+        action="store_true",
+        help="skip the sensitivity study (ensemble size, R mis-specification, noise presets)",
+    )
+    parser.add_argument(
+        "--docs",
+        type=Path,
+        default=None,
+        help="also write a Markdown copy of the report to this path with the figures "
+        "copied next to it under figures/ (used for docs/reproduction.md)",
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
     parser.set_defaults(func=run)
     return parser
 
@@ -67,14 +93,21 @@ def run(args: argparse.Namespace) -> int:
         invocation=_invocation(args, runs),
     )
     result = run_experiment(config, out_dir=args.out, docs_path=args.docs)
-    print(f"wrote {result.out_dir / 'results.json'}, {result.out_dir / 'report.md'} "
-          f"and {len(result.figures)} figures in {result.wall_time:.1f} s")
+    print(
+        f"wrote {result.out_dir / 'results.json'}, {result.out_dir / 'report.md'} "
+        f"and {len(result.figures)} figures in {result.wall_time:.1f} s"
+    )
     return 0
 
 
 def _invocation(args: argparse.Namespace, runs: int) -> str:
     """The command line that reproduces this run exactly (every value spelled out)."""
-    parts = ["pmu-emulator reproduce", f"--runs {runs}", f"--seed {args.seed}", f"--duration {args.duration:g}"]
+    parts = [
+        "pmu-emulator reproduce",
+        f"--runs {runs}",
+        f"--seed {args.seed}",
+        f"--duration {args.duration:g}",
+    ]
     if args.quick:
         parts.append("--quick")
     if args.no_sensitivity:

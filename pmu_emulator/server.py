@@ -1,13 +1,13 @@
 """`pmu-emulator serve`: the simulated WSCC 9-bus system streamed as a real-time C37.118 PMU.
 
-The paced loop: frame ``k`` is stamped ``soc0 + k / rate`` (``soc0`` = the next whole UTC second after
-start) and sent at that wall-clock instant, each deadline computed from the start time (never by adding up
-sleeps, so there is no drift). Right after frame ``k`` is sent, frame ``k + 1`` is simulated (one reporting
-interval of integration steps, well under a millisecond) and encoded, then the loop sleeps: the event loop
-is free for clients and commands between frames. Load-change commands (extended command frames 0x0008,
-payload in :mod:`pmu_emulator.commands`) are applied to the running system before the next frame is
-simulated. A frame that misses its deadline (machine busy) is sent at once and counted as late; the
-timestamps never skip.
+The paced loop: frame ``k`` is stamped ``soc0 + (k0 + k) / rate``, ``soc0 + k0 / rate`` being the first
+instant of the UTC reporting grid at least ``START_LEAD`` after start, and sent at that wall-clock instant;
+each deadline is computed from the start (never by adding up sleeps, so there is no drift). Right after
+frame ``k`` is sent, frame ``k + 1`` is simulated (one reporting interval of integration steps, about a
+millisecond) and encoded, then the loop sleeps: the event loop is free for clients and commands between
+frames. Load-change commands (extended command frames 0x0008, payload in :mod:`pmu_emulator.commands`) are
+applied to the running system before the next frame is simulated. A frame that misses its deadline
+(machine busy) is sent at once and counted as late; the time stamps never skip.
 
 Pacing: ``asyncio`` sleeps to the deadline with the event loop's timer (about 1 ms resolution on Linux);
 ``hybrid`` (default) sleeps with the event loop to ``FINE_WAIT`` before the deadline, then finishes with a
@@ -49,6 +49,8 @@ FINE_WAIT = 0.002
 MODES = ("tcp", "udp", "tcp-udp")
 MODELS = ("two-axis", "classical")
 PACING = ("hybrid", "asyncio")
+START_LEAD = 0.2
+"""Seconds from start to the first frame (time to simulate it and for clients to connect)."""
 
 
 @dataclass(frozen=True)
@@ -82,6 +84,10 @@ class RunStats:
     other_commands: int = 0
     send_error: list[float] = field(default_factory=list)
     first_soc: int | None = None
+    first_index: int = 0
+    """Frame 0 (simulated t = 0) is stamped ``first_soc + first_index / rate``."""
+    load_changes: list = field(default_factory=list)
+    """``(simulated time applied, LoadChangeRequest)`` of every load change applied."""
 
 
 class PmuEmulator:
@@ -172,17 +178,20 @@ class PmuEmulator:
                 log.warning("rejected load change seq %d from %s:%s: %s", request.seq, peer[0], peer[1], exc)
                 continue
             self.stats.load_commands_applied += 1
+            self.stats.load_changes.append((sim.t, request))
             log.info("load change seq %d from %s:%s applied at t = %.4f s: bus %d %.4f%+.4fj -> "
                      "%.4f%+.4fj pu",
                      request.seq, peer[0], peer[1], sim.t, request.bus, old.real, old.imag, p, q)
 
     # ---------------------------------------------------------------------------------------------- pacing
 
-    def _next_frame(self, soc0: int) -> tuple[bytes, float]:
+    def _next_sample(self):
         if self._pending:
             self._apply_pending()
-        k, sample, _ = self.sampler.next()
-        ts = frame_timestamp(soc0, k, self.settings.rate)
+        return self.sampler.next()
+
+    def _stamp(self, k: int, sample, soc0: int, k0: int) -> tuple[bytes, float]:
+        ts = frame_timestamp(soc0, k0 + k, self.settings.rate)
         return self.codec.encode(data_frame(self.settings, sample, ts)), ts.seconds
 
     async def _wait_until(self, deadline: float) -> None:
@@ -203,9 +212,14 @@ class PmuEmulator:
         rate = self.settings.rate
         interval = 1.0 / rate
         n_frames = None if self.options.duration is None else max(1, round(self.options.duration * rate))
-        soc0 = math.floor(time.time()) + 1
-        self.stats.first_soc = soc0
-        frame, stamp = self._next_frame(soc0)
+        # Frame 0 (simulated t = 0) goes on the first reporting instant of the UTC grid at least START_LEAD s
+        # after it is simulated (the first steps may compile code): frame k is stamped soc0 + (k0 + k) / rate.
+        k, sample, _ = self._next_sample()
+        begin = time.time() + START_LEAD
+        soc0 = math.floor(begin)
+        k0 = math.ceil((begin - soc0) * rate - 1e-9)
+        self.stats.first_soc, self.stats.first_index = soc0, k0
+        frame, stamp = self._stamp(k, sample, soc0, k0)
         while not self._stopping and (n_frames is None or self.stats.frames_sent < n_frames):
             await self._wait_until(stamp)
             if self._stopping:
@@ -223,7 +237,8 @@ class PmuEmulator:
                 self._record.write(frame)
             if n_frames is not None and self.stats.frames_sent >= n_frames:
                 break
-            frame, stamp = self._next_frame(soc0)
+            k, sample, _ = self._next_sample()
+            frame, stamp = self._stamp(k, sample, soc0, k0)
             if error > interval:
                 await asyncio.sleep(0)  # behind: still let clients and commands through
         return self.stats

@@ -69,7 +69,7 @@ def wait_until(what: str, probe: Callable[[], T | None], timeout: float, interva
 
 
 def stop_process(proc: subprocess.Popen, grace: float = 10.0) -> None:
-    """SIGINT, then SIGTERM, then SIGKILL to the process group of ``proc`` (started with start_new_session)."""
+    """SIGINT, then SIGTERM, then SIGKILL to the process group of ``proc`` (a start_new_session child)."""
     for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
         if proc.poll() is not None:
             return

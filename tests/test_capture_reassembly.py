@@ -19,7 +19,11 @@ PDC = ("10.0.0.1", 50000)
 
 def _ip(src: str, dst: str, payload, proto: int) -> dpkt.ip.IP:
     return dpkt.ip.IP(
-        src=bytes(map(int, src.split("."))), dst=bytes(map(int, dst.split("."))), p=proto, data=payload, ttl=64
+        src=bytes(map(int, src.split("."))),
+        dst=bytes(map(int, dst.split("."))),
+        p=proto,
+        data=payload,
+        ttl=64,
     )
 
 
@@ -29,7 +33,9 @@ def _tcp(src, dst, seq: int, data: bytes = b"", flags: int = dpkt.tcp.TH_ACK) ->
 
 
 def _udp(src, dst, data: bytes) -> bytes:
-    return bytes(_ip(src[0], dst[0], dpkt.udp.UDP(sport=src[1], dport=dst[1], data=data), dpkt.ip.IP_PROTO_UDP))
+    return bytes(
+        _ip(src[0], dst[0], dpkt.udp.UDP(sport=src[1], dport=dst[1], data=data), dpkt.ip.IP_PROTO_UDP)
+    )
 
 
 def _ether(ip_bytes: bytes) -> bytes:

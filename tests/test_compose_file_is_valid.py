@@ -9,9 +9,8 @@ import subprocess
 import sys
 
 import pytest
-from ruamel.yaml import YAML
-
 from external_tools import ROOT
+from ruamel.yaml import YAML
 
 COMPOSE = ROOT / "docker-compose.yml"
 PYTHON_SERVICES = ("emulator", "estimator", "viewer")
@@ -56,7 +55,7 @@ def test_compose_file_matches_the_compose_specification():
         capture_output=True, text=True, timeout=60,
         env={**os.environ, "NO_COLOR": "1"},
     )
-    assert proc.returncode == 0, f"check-jsonschema rejected docker-compose.yml:\n{proc.stdout}\n{proc.stderr}"
+    assert proc.returncode == 0, f"check-jsonschema rejected the file:\n{proc.stdout}\n{proc.stderr}"
     assert "ok" in proc.stdout
 
 
@@ -113,7 +112,7 @@ def test_prometheus_scrapes_the_estimator_metrics_port():
                for t in sc["targets"]]
     assert f"estimator:{metrics_port}" in targets
     mounts = services["prometheus"]["volumes"]
-    assert any(str(m).startswith("./prometheus.yml:") for m in mounts), "the repo's prometheus.yml is not mounted"
+    assert any(str(m).startswith("./prometheus.yml:") for m in mounts), "prometheus.yml is not mounted"
 
 
 def test_python_services_build_from_one_dockerfile_with_the_base_image_argument():

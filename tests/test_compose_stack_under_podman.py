@@ -1,9 +1,9 @@
-"""The docker compose stack comes up for real under Debian's podman and frames flow from the emulator container
-through the estimator container into Prometheus.
+"""The docker compose stack comes up for real under Debian's podman and frames flow from the emulator
+container through the estimator container into Prometheus.
 
 There is no Docker engine and no reachable image registry here, so the test
-1. builds a Debian base image locally: ``mmdebstrap`` (host's suite and apt sources) with python3, venv, pip and
-   Debian's prometheus, then ``podman import`` (cached in podman's store under a tag that names its content);
+1. builds a Debian base image locally: ``mmdebstrap`` (host's suite and apt sources) with python3, venv,
+   pip and Debian's prometheus, then ``podman import`` (cached in podman's store, tagged by its recipe);
 2. runs ``podman system service`` on a unix socket with a ``containers.conf`` that selects ``runc`` and sets
    ``default_ulimits``, and drives it with the ``docker-compose`` client;
 3. builds the project image from the repo's Dockerfile with ``BASE_IMAGE`` set to that base and the Python
@@ -33,9 +33,8 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-from prometheus_client.parser import text_string_to_metric_families
-
 from external_tools import ROOT, free_ports, stop_process, tail, unavailable, wait_until
+from prometheus_client.parser import text_string_to_metric_families
 
 pytestmark = [pytest.mark.stack, pytest.mark.slow, pytest.mark.timeout(1500)]
 
@@ -65,8 +64,8 @@ def run(argv: list[str], log: Path, env: dict[str, str], timeout: float, what: s
         fh.write(f"\n$ {' '.join(argv)}\n".encode())
         fh.flush()
         try:
-            proc = subprocess.run(argv, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
-                                  timeout=timeout)
+            proc = subprocess.run(argv, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                  env=env, timeout=timeout)
         except subprocess.TimeoutExpired:
             pytest.fail(f"{what}: no result within {timeout:.0f} s:\n{tail(log, 40)}", pytrace=False)
     if proc.returncode != 0:
@@ -93,7 +92,8 @@ def host_apt_sources() -> Path:
 
 
 def host_codename() -> str:
-    fields = dict(line.split("=", 1) for line in Path("/etc/os-release").read_text().splitlines() if "=" in line)
+    lines = Path("/etc/os-release").read_text().splitlines()
+    fields = dict(line.split("=", 1) for line in lines if "=" in line)
     codename = fields.get("VERSION_CODENAME", "").strip('"')
     if not codename:
         unavailable("/etc/os-release has no VERSION_CODENAME: cannot tell mmdebstrap which suite to build")
@@ -194,7 +194,7 @@ def test_compose_stack_comes_up_and_frames_flow_from_the_emulator_container(tmp_
     t0 = time.monotonic()
     base = ensure_base_image(env, tmp_path, log)
     py = image_python(base, env)
-    host_py = "%d.%d" % sys.version_info[:2]
+    host_py = "{}.{}".format(*sys.version_info[:2])
     if py != host_py:
         unavailable(f"the base image's Python is {py}, the host's is {host_py}: the wheelhouse downloaded on "
                     "the host would not install in the image")
@@ -208,7 +208,8 @@ def test_compose_stack_comes_up_and_frames_flow_from_the_emulator_container(tmp_
     sock = tmp_path / "podman.sock"
     service_log = tmp_path / "podman-service.log"
     service = subprocess.Popen(["podman", "system", "service", "--time=0", f"unix://{sock}"], env=env,
-                               stdout=service_log.open("wb"), stderr=subprocess.STDOUT, start_new_session=True)
+                               stdout=service_log.open("wb"), stderr=subprocess.STDOUT,
+                               start_new_session=True)
     metrics_port, prom_port, viewer_port, grpc_port, emu_port = free_ports(5)
     project = f"dsestack{os.getpid()}"
     image = f"localhost/dse-stream-stacktest:{project}"
@@ -246,12 +247,14 @@ def test_compose_stack_comes_up_and_frames_flow_from_the_emulator_container(tmp_
 
         def stack_state() -> str | None:
             ps = subprocess.run([*compose, "ps"], env=cenv, capture_output=True, text=True, timeout=60)
-            exited = [line for line in ps.stdout.splitlines() if " Exit " in line]
-            if exited:
-                logs = subprocess.run([*compose, "logs", "--tail", "30"], env=cenv, capture_output=True,
-                                      text=True, timeout=60).stdout
-                return f"a container exited:\n{ps.stdout}\n{logs[-6000:]}"
-            return None
+            down = [line.split()[0] for line in ps.stdout.splitlines()
+                    if line.startswith(project) and (" Exit " in line or " Restarting " in line)]
+            if not down:
+                return None
+            services = [name[len(project) + 1:].rsplit("_", 1)[0] for name in down]
+            logs = subprocess.run([*compose, "logs", "--no-color", "--tail", "25", *services], env=cenv,
+                                  capture_output=True, text=True, timeout=60).stdout
+            return f"container(s) {', '.join(down)} stopped:\n{ps.stdout}\n{logs[-5000:]}"
 
         def frames_flowing() -> float | None:
             first = metrics(metrics_port)
@@ -261,8 +264,8 @@ def test_compose_stack_comes_up_and_frames_flow_from_the_emulator_container(tmp_
             n1 = sample(second, "dse_frames_processed", "dse_frames_processed_total") or 0.0
             return n1 if n1 > n0 > 0 else None
 
-        processed = wait_until("the estimator's metrics (127.0.0.1:%d) to show frames being processed"
-                               % metrics_port, frames_flowing, timeout=300, interval=2, alive=stack_state)
+        processed = wait_until(f"the estimator's metrics (127.0.0.1:{metrics_port}) to show frames processed",
+                               frames_flowing, timeout=300, interval=2, alive=stack_state)
         timings["stack up until frames flow"] = time.monotonic() - t0
         fams = metrics(metrics_port)
         assert sample(fams, "dse_connection_state", "dse_connection_state", state="streaming") == 1.0
@@ -285,7 +288,9 @@ def test_compose_stack_comes_up_and_frames_flow_from_the_emulator_container(tmp_
             with urllib.request.urlopen(f"http://127.0.0.1:{viewer_port}/", timeout=5) as resp:
                 return resp.status if resp.status == 200 and b"<" in resp.read(4096) else None
 
-        assert wait_until("the Rerun web viewer page", viewer_page, timeout=60, interval=2, alive=stack_state) == 200
+        status = wait_until("the Rerun web viewer page", viewer_page, timeout=60, interval=2,
+                            alive=stack_state)
+        assert status == 200
     finally:
         if started:
             with contextlib.suppress(Exception):

@@ -49,7 +49,8 @@ def _kirchhoff_residual(sim: Simulation) -> float:
     """max |Y V - I| over all buses, with the loads' admittances in Y and the generator currents as I."""
     system = sim.system
     s = sim.snapshot()
-    y = admittance_matrix(system, np.array([sim.line_in_service(ln.from_bus, ln.to_bus) for ln in system.lines]))
+    in_service = np.array([sim.line_in_service(ln.from_bus, ln.to_bus) for ln in system.lines])
+    y = admittance_matrix(system, in_service)
     y = y + np.diag([np.conj(sim.load(b.number)) for b in system.buses])
     injected = np.zeros(len(system.buses), dtype=complex)
     for k, g in enumerate(system.generators):
@@ -82,8 +83,8 @@ def test_compiled_rates_are_the_estimators_model_derivatives():
     s = sim.snapshot()
     dx = sim.derivatives().machine
     for k, g in enumerate(sim.system.generators):
-        ref = model.derivatives(s.states[k], s.tm[k], s.efd[k], abs(s.gen_voltage[k]), np.angle(s.gen_voltage[k]),
-                                g.machine)
+        vt, theta = abs(s.gen_voltage[k]), np.angle(s.gen_voltage[k])
+        ref = model.derivatives(s.states[k], s.tm[k], s.efd[k], vt, theta, g.machine)
         assert np.allclose(dx[k], ref, rtol=1e-12, atol=1e-14)
     assert np.max(np.abs(dx[:, 1])) > 1e-3  # a real test point, not an equilibrium
 

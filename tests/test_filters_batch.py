@@ -32,7 +32,8 @@ def test_batch_equals_single_filters(name):
     seeds = [11, 12, 13]
     batch_opts = dict(opts, seed=seeds) if name == "enkf" else opts
     batch = make_filter(name, GENS, x0, P0, Q, R, **batch_opts)
-    singles = [make_filter(name, p, x0[g], P0, Q, R, **(dict(opts, seed=seeds[g]) if name == "enkf" else opts))
+    singles = [make_filter(name, p, x0[g], P0, Q, R,
+                           **(dict(opts, seed=seeds[g]) if name == "enkf" else opts))
                for g, p in enumerate(GENS)]
     nz = noise_preset("paper", seed=1)
     for k in range(120):

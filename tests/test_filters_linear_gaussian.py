@@ -66,7 +66,8 @@ def test_ukf_equals_exact_kalman_filter(alpha, kappa):
 def test_gsukf_with_one_component_equals_exact_kalman_filter():
     zs = simulate(100, 2)
     km, kc = kalman(zs)
-    noise = MeasurementNoise((GaussianMixture([1.0], [0.0], [R[0, 0]]), GaussianMixture([1.0], [0.0], [R[1, 1]])))
+    noise = MeasurementNoise((GaussianMixture([1.0], [0.0], [R[0, 0]]),
+                              GaussianMixture([1.0], [0.0], [R[1, 1]])))
     gm, gc = run(GaussianSumUKF(LinearModel(F, H), X0, P0, Q, mixture=noise), zs)
     np.testing.assert_allclose(gm, km, atol=1e-9)
     np.testing.assert_allclose(gc, kc, atol=1e-9)

@@ -69,14 +69,17 @@ def test_every_preset_samples_with_the_stated_moments():
         d = noise.sample(200_000)
         assert d.shape == (200_000, 2)
         if name in ("paper", "bimodal", "gaussian", "laplace"):
-            np.testing.assert_allclose(d.var(axis=0), 1.9e-4, rtol=0.03)
+            expected = [ch.variance for ch in noise.channels]
+            np.testing.assert_allclose(d.var(axis=0), expected, rtol=0.03)
+            if name != "bimodal":
+                np.testing.assert_allclose(expected, 1.9e-4, rtol=1e-12)  # the paper mixture's variance
             np.testing.assert_allclose(d.mean(axis=0), 0.0, atol=2e-4)
         elif name == "cauchy":
             assert np.median(np.abs(d)) == pytest.approx(0.01, rel=0.03)  # median |X| = scale
         else:
             assert not d.any()
     bimodal = noise_preset("bimodal").channels[0]
-    assert bimodal.pdf(-0.005) > bimodal.pdf(0.02) < bimodal.pdf(0.045)  # two modes
+    assert bimodal.pdf(-0.012) > bimodal.pdf(0.012) < bimodal.pdf(0.028)  # two modes
 
 
 def test_laplace_and_cauchy_parameters():

@@ -26,13 +26,15 @@ def test_bus_voltages_match_published_table(solution):
     for bus, (vm, va) in PUBLISHED_BUS.items():
         v = solution.v[system.bus_index(bus)]
         assert abs(abs(v) - vm) <= 1e-3, f"bus {bus}: |V| = {abs(v):.5f}, published {vm}"
-        assert abs(math.degrees(np.angle(v)) - va) <= 0.01, f"bus {bus}: angle {math.degrees(np.angle(v)):.4f}"
+        angle = math.degrees(np.angle(v))
+        assert abs(angle - va) <= 0.01, f"bus {bus}: angle {angle:.4f} deg, published {va}"
 
 
 def test_generator_outputs_match_published_table(solution):
     for k, (p, q) in PUBLISHED_GEN.items():
         s = solution.s_gen[k - 1]
-        assert abs(s.real - p) <= 0.01 and abs(s.imag - q) <= 0.01, f"gen {k}: S = {s:.4f}, published {p}+j{q}"
+        assert abs(s.real - p) <= 0.01, f"gen {k}: P = {s.real:.4f}, published {p}"
+        assert abs(s.imag - q) <= 0.01, f"gen {k}: Q = {s.imag:.4f}, published {q}"
 
 
 def test_newton_converges_quadratically_to_machine_precision(solution):
@@ -65,6 +67,7 @@ def test_power_flow_reports_non_convergence():
     import dataclasses
 
     system = wscc9_system()
-    heavy = dataclasses.replace(system, loads=tuple(dataclasses.replace(ld, p=ld.p * 20) for ld in system.loads))
+    loads = tuple(dataclasses.replace(ld, p=20 * ld.p) for ld in system.loads)
+    heavy = dataclasses.replace(system, loads=loads)
     with pytest.raises(PowerFlowError, match="did not converge"):
         power_flow(heavy, max_iter=10)

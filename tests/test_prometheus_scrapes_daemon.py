@@ -1,5 +1,5 @@
-"""A real Prometheus server, configured from the repo's prometheus.yml, scrapes a running `dse-stream run` fed by
-`pmu-emulator serve` (all on 127.0.0.1) and answers a PromQL query on the processing-time histogram."""
+"""A real Prometheus server, configured from the repo's prometheus.yml, scrapes a running `dse-stream run`
+fed by `pmu-emulator serve` (all on 127.0.0.1) and answers a PromQL query on the processing-time histogram."""
 
 from __future__ import annotations
 
@@ -13,9 +13,8 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-from ruamel.yaml import YAML
-
 from external_tools import ROOT, free_ports, stop_process, tail, unavailable, wait_until
+from ruamel.yaml import YAML
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
 
@@ -24,14 +23,15 @@ P99_QUERY = "histogram_quantile(0.99, sum by (le) (rate(dse_processing_seconds_b
 
 
 def prometheus_binary() -> str:
-    found = shutil.which("prometheus") or ("/usr/bin/prometheus" if Path("/usr/bin/prometheus").exists() else None)
+    debian = Path("/usr/bin/prometheus")
+    found = shutil.which("prometheus") or (str(debian) if debian.exists() else None)
     if not found:
         unavailable("the prometheus binary is not installed (Debian: apt-get install prometheus)")
     return found
 
 
 def scrape_config_for(metrics_port: int) -> dict:
-    """The repo's prometheus.yml with the estimator job pointed at this test's daemon, scraped every second."""
+    """The repo's prometheus.yml with the estimator job aimed at this test's daemon, scraped every second."""
     config = YAML(typ="safe").load((ROOT / "prometheus.yml").read_text())
     jobs = [job for job in config["scrape_configs"] if job["job_name"] == JOB]
     assert jobs, f"prometheus.yml has no scrape job named {JOB!r}"
@@ -81,12 +81,12 @@ def test_prometheus_answers_a_quantile_query_on_the_daemon_processing_time(tmp_p
     try:
         log = tmp_path / "emulator.log"
         procs["pmu-emulator serve"] = (spawn(
-            [sys.executable, "-m", "pmu_emulator.cli", "serve", "--host", "127.0.0.1", "--port", str(pmu_port),
-             "--duration", "150"], log), log)
+            [sys.executable, "-m", "pmu_emulator.cli", "serve", "--host", "127.0.0.1",
+             "--port", str(pmu_port), "--duration", "150"], log), log)
         log = tmp_path / "daemon.log"
         procs["dse-stream run"] = (spawn(
-            [sys.executable, "-m", "dse_stream.cli", "run", "--pmu", f"127.0.0.1:{pmu_port}", "--noise", "paper",
-             "--metrics", f"127.0.0.1:{metrics_port}", "--duration", "150"], log), log)
+            [sys.executable, "-m", "dse_stream.cli", "run", "--pmu", f"127.0.0.1:{pmu_port}",
+             "--noise", "paper", "--metrics", f"127.0.0.1:{metrics_port}", "--duration", "150"], log), log)
         log = tmp_path / "prometheus.log"
         procs["prometheus"] = (spawn(
             [prometheus, f"--config.file={config_file}", f"--storage.tsdb.path={tmp_path / 'tsdb'}",

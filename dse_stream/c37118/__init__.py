@@ -1,4 +1,5 @@
-"""IEEE C37.118.2 (2011) / C37.118 (2005) synchrophasor protocol: a sans-IO codec (bytes in, typed frames out).
+"""IEEE C37.118.2 (2011) / C37.118 (2005) synchrophasor protocol: a sans-IO codec (bytes in, typed frames
+out).
 
 - ``frames``: the frame dataclasses (``DataFrame``, ``ConfigFrame``, ``HeaderFrame``, ``CommandFrame``, ...).
 - ``codec``: ``encode_frame``, ``decode_frame``, ``peek_header`` for whole frames.

@@ -82,7 +82,9 @@ class ServerStats:
     frames_published: int = 0
     """Calls to `publish`."""
     tcp_frames_sent: int = 0
+    """Data frames written to TCP clients (replies to commands are not counted)."""
     udp_frames_sent: int = 0
+    """Data frames sent by UDP (replies to commands are not counted)."""
     frames_dropped_slow_client: int = 0
     """Data frames not queued to a TCP client whose write buffer was over `max_client_buffer`."""
     udp_send_errors: int = 0
@@ -138,8 +140,7 @@ class _ServerUdp(asyncio.DatagramProtocol):
         self.transport: asyncio.DatagramTransport | None = None
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        assert isinstance(transport, asyncio.DatagramTransport)
-        self.transport = transport
+        self.transport = transport  # type: ignore[assignment]  # the selector transport is not a subclass
 
     def datagram_received(self, data: bytes, addr: Any) -> None:
         peer = (addr[0], addr[1])
@@ -302,7 +303,7 @@ class PmuServer:
         host, port = self.udp_destination
         return (host or peer[0], port)
 
-    def _send_udp(self, frame: bytes, dest: Peer) -> bool:
+    def _send_udp(self, frame: bytes, dest: Peer, *, data: bool = True) -> bool:
         if self._udp is None or self._udp.transport is None:
             return False
         try:
@@ -310,7 +311,8 @@ class PmuServer:
         except OSError:
             self.stats.udp_send_errors += 1
             return False
-        self.stats.udp_frames_sent += 1
+        if data:
+            self.stats.udp_frames_sent += 1
         return True
 
     # -------------------------------------------------------------------------------------------- commands
@@ -349,7 +351,7 @@ class PmuServer:
             if client is not None:
                 client.send(frame)
             else:
-                self._send_udp(frame, peer)
+                self._send_udp(frame, peer, data=False)
         if self.on_command is not None:
             self.on_command(item, peer)
 
@@ -413,8 +415,7 @@ class _ClientUdp(asyncio.DatagramProtocol):
         self.transport: asyncio.DatagramTransport | None = None
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        assert isinstance(transport, asyncio.DatagramTransport)
-        self.transport = transport
+        self.transport = transport  # type: ignore[assignment]  # the selector transport is not a subclass
 
     def datagram_received(self, data: bytes, addr: Any) -> None:
         self.client._received(data, time.time_ns(), stream=False)
@@ -551,6 +552,9 @@ class PdcClient:
                         reached_streaming = await self._run_tcp()
                     detail = "connection closed by the PMU"
                 except (TimeoutError, OSError, _Reconnect) as exc:
+                    task = asyncio.current_task()
+                    if task is not None and task.cancelling():
+                        raise asyncio.CancelledError from exc  # cancelled while a connect failed
                     reached_streaming = self.state == "streaming"
                     detail = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
                 finally:
@@ -577,9 +581,10 @@ class PdcClient:
     async def _run_tcp(self) -> bool:
         loop = asyncio.get_running_loop()
         self._set_state("connecting", f"tcp {self.host}:{self.port}")
-        transport, protocol = await asyncio.wait_for(
-            loop.create_connection(lambda: _ClientTcp(self), self.host, self.port), self.connect_timeout
-        )
+        # asyncio.timeout, not wait_for: wait_for of Python 3.11 can lose a cancellation that arrives
+        # as the connection attempt fails
+        async with asyncio.timeout(self.connect_timeout):
+            transport, protocol = await loop.create_connection(lambda: _ClientTcp(self), self.host, self.port)
         self._tcp = protocol
         self._set_state("configuring", f"requesting CFG-{self.config_kind}")
         self._config_event.clear()
@@ -593,8 +598,9 @@ class PdcClient:
             if self.config_kind != 3:
                 raise
             # A PMU without CFG-3 (most 2005 devices) does not answer: fall back to CFG-2 on this connection.
-            log.warning("PDC %s:%s: no CFG-3 within %s s, requesting CFG-2", self.host, self.port,
-                        self.config_timeout)
+            log.warning(
+                "PDC %s:%s: no CFG-3 within %s s, requesting CFG-2", self.host, self.port, self.config_timeout
+            )
             self._accept_kinds = {2, 3}
             self.config_requests += 1
             self._send(Command.SEND_CFG2)
@@ -614,7 +620,8 @@ class PdcClient:
         while True:
             self._request_config()
             try:
-                await asyncio.wait_for(self._config_event.wait(), self.config_timeout)
+                async with asyncio.timeout(self.config_timeout):
+                    await self._config_event.wait()
                 break
             except TimeoutError:
                 continue
@@ -626,8 +633,9 @@ class PdcClient:
     async def _wait_config(self, lost: asyncio.Future) -> None:
         waiter = asyncio.ensure_future(self._config_event.wait())
         try:
-            done, _ = await asyncio.wait({waiter, lost}, timeout=self.config_timeout,
-                                         return_when=asyncio.FIRST_COMPLETED)
+            done, _ = await asyncio.wait(
+                {waiter, lost}, timeout=self.config_timeout, return_when=asyncio.FIRST_COMPLETED
+            )
         finally:
             waiter.cancel()
         if lost in done:
@@ -641,12 +649,12 @@ class PdcClient:
         self._last_rx = time.monotonic()
         while True:
             limit = self._idle_limit()
-            try:
-                exc = await asyncio.wait_for(asyncio.shield(lost), timeout=limit if limit else None)
-            except TimeoutError:
-                if time.monotonic() - self._last_rx >= limit:  # type: ignore[operator]
-                    raise _Reconnect(f"no data for {limit:.1f} s") from None
+            done, _ = await asyncio.wait({lost}, timeout=limit)
+            if not done:
+                if limit is not None and time.monotonic() - self._last_rx >= limit:
+                    raise _Reconnect(f"no data for {limit:.1f} s")
                 continue
+            exc = lost.result()
             if exc is not None:
                 raise _Reconnect(f"connection lost: {exc}")
             return

@@ -366,8 +366,9 @@ def _network_layer(linktype: int, buf: bytes):
     elif linktype in (_DLT_NULL, _DLT_LOOP):
         ip = dpkt.loopback.Loopback(buf).data
     else:
-        raise CaptureError(f"unsupported link-layer type {linktype} (supported: Ethernet, Linux SLL/SLL2, "
-                           "raw IP, loopback)")
+        raise CaptureError(
+            f"unsupported link-layer type {linktype} (supported: Ethernet, Linux SLL/SLL2, raw IP, loopback)"
+        )
     return ip if isinstance(ip, dpkt.ip.IP | dpkt.ip6.IP6) else None
 
 

@@ -1,4 +1,5 @@
-"""Whole-frame encode/decode: the common header, CRC, and dispatch by frame type (sans-IO: bytes in, frames out)."""
+"""Whole-frame encode/decode: the common header, CRC, and dispatch by frame type (sans-IO: bytes in, frames
+out)."""
 
 from __future__ import annotations
 
@@ -45,7 +46,8 @@ def crc16(data: bytes | bytearray | memoryview) -> int:
 
 
 def peek_header(data: bytes | bytearray | memoryview) -> tuple[FrameType, int, int, int]:
-    """Read the first 6 bytes: ``(frame_type, version, framesize, idcode)``; checks SYNC, version and type only."""
+    """Read the first 6 bytes: ``(frame_type, version, framesize, idcode)``; checks SYNC, version and type
+    only."""
     if len(data) < 6:
         raise Truncated(f"frame header needs 6 bytes, got {len(data)}")
     b0, b1, size, idcode = data[0], data[1], (data[2] << 8) | data[3], (data[4] << 8) | data[5]
@@ -81,7 +83,9 @@ def check_frame(data: bytes | bytearray | memoryview) -> tuple[FrameType, int, i
     chk = (data[n - 2] << 8) | data[n - 1]
     calc = crc_hqx(data[: n - 2], 0xFFFF)
     if chk != calc:
-        raise CrcMismatch(f"CHK 0x{chk:04X} (last 2 bytes) != CRC-CCITT 0x{calc:04X} of a {n}-byte {ftype.name} frame")
+        raise CrcMismatch(
+            f"CHK 0x{chk:04X} (last 2 bytes) != CRC-CCITT 0x{calc:04X} of a {n}-byte {ftype.name} frame"
+        )
     return ftype, version, idcode
 
 
@@ -90,7 +94,9 @@ def pack_header(ftype: int, version: int, size: int, idcode: int, time: Timestam
     if version not in VERSIONS:
         raise InvalidField(f"version {version}: only 1 (2005) and 2 (2011) exist")
     if not MIN_FRAME_SIZE <= size <= MAX_FRAME_SIZE:
-        raise FrameSizeOutOfRange(f"frame of {size} bytes does not fit FRAMESIZE ({MIN_FRAME_SIZE}..{MAX_FRAME_SIZE})")
+        raise FrameSizeOutOfRange(
+            f"frame of {size} bytes does not fit FRAMESIZE ({MIN_FRAME_SIZE}..{MAX_FRAME_SIZE})"
+        )
     try:
         return _HEADER.pack(SYNC_BYTE, (ftype << 4) | version, size, idcode, time.soc, time.fracsec)
     except struct.error as e:
@@ -108,7 +114,8 @@ def unpack_time(data: bytes | bytearray | memoryview, time_base: int) -> Timesta
 
 
 def encode_frame(frame: Frame, config: ConfigFrame | None = None) -> bytes:
-    """Encode any frame to bytes (with CHK). Data frames need their ConfigFrame (or use ``DataFrameCodec``)."""
+    """Encode any frame to bytes (with CHK). Data frames need their ConfigFrame (or use
+    ``DataFrameCodec``)."""
     if isinstance(frame, DataFrame):
         if config is None:
             raise MissingConfig(f"encoding a data frame (IDCODE {frame.idcode}) needs its configuration")
@@ -121,7 +128,9 @@ def encode_frame(frame: Frame, config: ConfigFrame | None = None) -> bytes:
         return finish(pack_header(FrameType.HEADER, frame.version, size, frame.idcode, frame.time) + text)
     if isinstance(frame, CommandFrame):
         if frame.extended and frame.command != 8:
-            raise InvalidField(f"CMD 0x{frame.command:04X} carries {len(frame.extended)} extended bytes; only 0x0008 may")
+            raise InvalidField(
+                f"CMD 0x{frame.command:04X} carries {len(frame.extended)} extended bytes; only 0x0008 may"
+            )
         if not 0 <= frame.command <= 0xFFFF:
             raise InvalidField(f"CMD {frame.command} does not fit in 16 bits")
         size = HEADER_SIZE + 2 + len(frame.extended) + 2
@@ -140,7 +149,8 @@ def decode_frame(
     """Decode one whole frame (CHK checked).
 
     config: the ConfigFrame that data frames need (its TIME_BASE also applies to header and command frames).
-    time_base: TIME_BASE for the time stamps of header and command frames when no config is given (default 1e6).
+    time_base: TIME_BASE for the time stamps of header and command frames when no config is given (default
+    1e6).
     Configuration frames carry their own TIME_BASE. A fragment of a CFG-3 (CONT_IDX != 0) comes back as a
     ``Cfg3Fragment``. Raises a ``C37118Error`` subclass on any bad input.
     """
@@ -166,7 +176,12 @@ def decode_frame(
         return CommandFrame(idcode, time, cmd, bytes(data[HEADER_SIZE + 2 : -2]), version)
     except C37118Error:
         raise
-    except (struct.error, IndexError, ValueError, UnicodeError) as e:  # defensive: never leak a non-codec error
+    except (
+        struct.error,
+        IndexError,
+        ValueError,
+        UnicodeError,
+    ) as e:  # defensive: never leak a non-codec error
         raise InvalidField(f"undecodable frame: {e}") from None
 
 

@@ -1,4 +1,5 @@
-"""Configuration frames: CFG-1 and CFG-2 (fixed 16-byte names) and CFG-3 (length-prefixed UTF-8 names, PHSCALE,
+"""Configuration frames: CFG-1 and CFG-2 (fixed 16-byte names) and CFG-3 (length-prefixed UTF-8 names,
+PHSCALE,
 ANSCALE, location, service class, window, group delay, fragmentation by CONT_IDX)."""
 
 from __future__ import annotations
@@ -103,7 +104,8 @@ def _check_counts(p: PmuConfig) -> None:
             raise InvalidField(f"PMU {p.idcode}: a digital word needs 16 names, got {len(d.names)}")
 
 
-# ------------------------------------------------------------------------------------------------ CFG-1, CFG-2
+# ------------------------------------------------------------------------------------------------ CFG-1,
+# CFG-2
 
 
 def decode_cfg12(data: bytes | bytearray | memoryview, kind: int, version: int, idcode: int) -> ConfigFrame:
@@ -126,7 +128,8 @@ def decode_cfg12(data: bytes | bytearray | memoryview, kind: int, version: int, 
         if r.pos + 16 * nnames + 4 * (phn + ann + dgn) + 4 > end:
             raise Truncated(
                 f"{w} ({station!r}): {phn} phasors, {ann} analogs, {dgn} digital words need "
-                f"{16 * nnames + 4 * (phn + ann + dgn) + 4} bytes from frame offset {r.pos}, body ends at {end}"
+                f"{16 * nnames + 4 * (phn + ann + dgn) + 4} bytes from frame offset {r.pos}, "
+                f"body ends at {end}"
             )
         names = [r.name16(f"{w} CHNAM") for _ in range(nnames)]
         units = struct.unpack_from(f">{phn + ann + dgn}I", data, r.need(4 * (phn + ann + dgn), w + " units"))
@@ -137,7 +140,9 @@ def decode_cfg12(data: bytes | bytearray | memoryview, kind: int, version: int, 
         for i in range(ann):
             u = units[phn + i]
             s = u & 0xFFFFFF
-            analogs.append(AnalogChannel(names[phn + i], u >> 24, float(s - (1 << 24) if s & 0x800000 else s)))
+            analogs.append(
+                AnalogChannel(names[phn + i], u >> 24, float(s - (1 << 24) if s & 0x800000 else s))
+            )
         digitals = tuple(
             DigitalWord(
                 tuple(names[phn + ann + 16 * i : phn + ann + 16 * (i + 1)]),
@@ -148,11 +153,22 @@ def decode_cfg12(data: bytes | bytearray | memoryview, kind: int, version: int, 
         )
         fnom, cfgcnt = r.unpack(struct.Struct(">HH"), w + " FNOM/CFGCNT")
         pmus.append(
-            PmuConfig(station, pid, Format.from_int(fmt), phasors, tuple(analogs), digitals, _fnom_decode(fnom), cfgcnt)
+            PmuConfig(
+                station,
+                pid,
+                Format.from_int(fmt),
+                phasors,
+                tuple(analogs),
+                digitals,
+                _fnom_decode(fnom),
+                cfgcnt,
+            )
         )
     (rate,) = r.unpack(_S_h, "DATA_RATE")
     if r.pos != end:
-        raise InvalidField(f"CFG-{kind}: {end - r.pos} unexpected bytes after DATA_RATE at frame offset {r.pos}")
+        raise InvalidField(
+            f"CFG-{kind}: {end - r.pos} unexpected bytes after DATA_RATE at frame offset {r.pos}"
+        )
     time = Timestamp.from_fracsec(soc, fracsec, time_base)
     return ConfigFrame(kind, idcode, time, time_base, rate, tuple(pmus), version)
 
@@ -163,20 +179,27 @@ def _encode_cfg12_body(cfg: ConfigFrame) -> bytes:
         w = f"CFG-{cfg.kind} PMU {p.idcode}"
         _check_counts(p)
         out.append(_name16(p.station, w + " STN"))
-        out.append(struct.pack(">HHHHH", p.idcode, p.format.to_int(), len(p.phasors), len(p.analogs), len(p.digitals)))
+        out.append(
+            struct.pack(
+                ">HHHHH", p.idcode, p.format.to_int(), len(p.phasors), len(p.analogs), len(p.digitals)
+            )
+        )
         out.extend(_name16(c.name, w) for c in p.phasors)
         out.extend(_name16(c.name, w) for c in p.analogs)
         out.extend(_name16(n, w) for d in p.digitals for n in d.names)
         for c in p.phasors:
             n = round(c.scale / PHUNIT_LSB)
             if not 0 <= n <= 0xFFFFFF:
-                raise InvalidField(f"{w} phasor {c.name!r}: PHUNIT {c.scale!r} V/A per bit is outside 0..167.77215")
+                raise InvalidField(
+                    f"{w} phasor {c.name!r}: PHUNIT {c.scale!r} V/A per bit is outside 0..167.77215"
+                )
             out.append(_S_I.pack((int(c.current) << 24) | n))
         for c in p.analogs:
             s = c.scale
             if s != int(s) or not -(1 << 23) <= s < (1 << 23) or not 0 <= c.kind <= 255:
                 raise InvalidField(
-                    f"{w} analog {c.name!r}: ANUNIT needs an integer scale in the signed 24-bit range and a kind "
+                    f"{w} analog {c.name!r}: ANUNIT needs an integer scale in the signed 24-bit range "
+                    "and a kind "
                     f"0..255, got scale {s!r} kind {c.kind!r} (use CFG-3 for fractional scales)"
                 )
             out.append(_S_I.pack((c.kind << 24) | (int(s) & 0xFFFFFF)))
@@ -187,7 +210,8 @@ def _encode_cfg12_body(cfg: ConfigFrame) -> bytes:
     return b"".join(out)
 
 
-# ---------------------------------------------------------------------------------------------------------- CFG-3
+# ----------------------------------------------------------------------------------------------------------
+# CFG-3
 
 
 def _decode_cfg3_body(
@@ -218,7 +242,9 @@ def _decode_cfg3_body(
         for i in range(phn):
             mod, ptype, user, scale, angle = r.unpack(_S_PHSCALE, w + " PHSCALE")
             if ptype & 0xF0:
-                raise InvalidField(f"{w} phasor {names[i]!r}: PHSCALE type byte 0x{ptype:02X} has reserved bits set")
+                raise InvalidField(
+                    f"{w} phasor {names[i]!r}: PHSCALE type byte 0x{ptype:02X} has reserved bits set"
+                )
             phasors.append(PhasorChannel(names[i], bool(ptype & 8), scale, angle, mod, ptype & 7, user))
         analogs = []
         for i in range(ann):
@@ -227,7 +253,9 @@ def _decode_cfg3_body(
         digitals = []
         for i in range(dgn):
             normal, valid = r.unpack(struct.Struct(">HH"), w + " DIGUNIT")
-            digitals.append(DigitalWord(tuple(names[phn + ann + 16 * i : phn + ann + 16 * (i + 1)]), normal, valid))
+            digitals.append(
+                DigitalWord(tuple(names[phn + ann + 16 * i : phn + ann + 16 * (i + 1)]), normal, valid)
+            )
         lat, lon, elev, svc, window, grp_dly, fnom, cfgcnt = r.unpack(_S_CFG3_TAIL, w + " PMU_LAT..CFGCNT")
         pmus.append(
             PmuConfig(
@@ -259,7 +287,9 @@ def _encode_cfg3_body(cfg: ConfigFrame) -> bytes:
             if not 0 <= c.component <= 7:
                 raise InvalidField(f"{w} phasor {c.name!r}: component {c.component} is not 0..7")
             out.append(
-                _S_PHSCALE.pack(c.modification, (int(c.current) << 3) | c.component, c.user, c.scale, c.angle_offset)
+                _S_PHSCALE.pack(
+                    c.modification, (int(c.current) << 3) | c.component, c.user, c.scale, c.angle_offset
+                )
             )
         out.extend(_S_ANSCALE.pack(c.scale, c.offset) for c in p.analogs)
         out.extend(struct.pack(">HH", d.normal & 0xFFFF, d.valid & 0xFFFF) for d in p.digitals)
@@ -267,13 +297,17 @@ def _encode_cfg3_body(cfg: ConfigFrame) -> bytes:
         if len(svc) != 1:
             raise InvalidField(f"{w}: SVC_CLASS must be one character, got {p.svc_class!r}")
         out.append(
-            _S_CFG3_TAIL.pack(p.lat, p.lon, p.elev, svc, p.window, p.grp_dly, _fnom_encode(p.fnom, w), p.cfgcnt)
+            _S_CFG3_TAIL.pack(
+                p.lat, p.lon, p.elev, svc, p.window, p.grp_dly, _fnom_encode(p.fnom, w), p.cfgcnt
+            )
         )
     out.append(_S_h.pack(cfg.data_rate))
     return b"".join(out)
 
 
-def decode_cfg3_frame(data: bytes | bytearray | memoryview, version: int, idcode: int) -> ConfigFrame | Cfg3Fragment:
+def decode_cfg3_frame(
+    data: bytes | bytearray | memoryview, version: int, idcode: int
+) -> ConfigFrame | Cfg3Fragment:
     """A checked CFG-3 frame: the whole configuration (CONT_IDX 0) or one fragment."""
     end = len(data) - CRC_SIZE
     if end < HEADER_SIZE + 2:
@@ -289,7 +323,8 @@ def reassemble_cfg3(fragments: Sequence[Cfg3Fragment]) -> ConfigFrame:
     """Join CFG-3 fragments (CONT_IDX 1, 2, ..., 0xFFFF) into one ConfigFrame.
 
     Our reading of the standard (which does not spell it out): every fragment is a complete frame with its own
-    header and CHK; the bodies after CONT_IDX are consecutive slices of the unfragmented CFG-3 body (TIME_BASE ..
+    header and CHK; the bodies after CONT_IDX are consecutive slices of the unfragmented CFG-3 body
+    (TIME_BASE ..
     DATA_RATE) and are joined in CONT_IDX order; IDCODE, SOC and FRACSEC are the same in all fragments.
     """
     if not fragments:
@@ -309,12 +344,16 @@ def reassemble_cfg3(fragments: Sequence[Cfg3Fragment]) -> ConfigFrame:
                 f"{first.idcode}/{first.time.soc}/{first.time.fracsec}"
             )
     if len(fragments) < 2:
-        raise FragmentError("a fragmented CFG-3 needs at least a first (CONT_IDX 1) and a last (0xFFFF) frame")
+        raise FragmentError(
+            "a fragmented CFG-3 needs at least a first (CONT_IDX 1) and a last (0xFFFF) frame"
+        )
     body = b"".join(f.payload for f in fragments)
     try:
         return _decode_cfg3_body(body, 0, len(body), first.idcode, first.time, first.version)
     except C37118Error as e:
-        raise FragmentError(f"reassembled CFG-3 (IDCODE {first.idcode}, {len(fragments)} fragments): {e}") from None
+        raise FragmentError(
+            f"reassembled CFG-3 (IDCODE {first.idcode}, {len(fragments)} fragments): {e}"
+        ) from None
 
 
 def encode_fragment(frag: Cfg3Fragment) -> bytes:
@@ -326,7 +365,8 @@ def encode_fragment(frag: Cfg3Fragment) -> bytes:
 
 
 def encode_config(cfg: ConfigFrame) -> bytes:
-    """A whole CFG-1, CFG-2 or CFG-3 frame (CFG-3 with CONT_IDX 0; see ``encode_cfg3_fragments`` for large ones)."""
+    """A whole CFG-1, CFG-2 or CFG-3 frame (CFG-3 with CONT_IDX 0; see ``encode_cfg3_fragments`` for large
+    ones)."""
     from .codec import finish, pack_header
 
     if cfg.kind in (1, 2):
@@ -359,10 +399,11 @@ def encode_cfg3_fragments(cfg: ConfigFrame, max_frame_size: int = MAX_FRAME_SIZE
     step = max_frame_size - overhead
     chunks = [body[i : i + step] for i in range(0, len(body), step)]
     if len(chunks) > CONT_LAST - 1:
-        raise InvalidField(f"CFG-3 of {len(body)} bytes needs {len(chunks)} fragments, more than CONT_IDX allows")
+        raise InvalidField(
+            f"CFG-3 of {len(body)} bytes needs {len(chunks)} fragments, more than CONT_IDX allows"
+        )
     frames = []
     for i, chunk in enumerate(chunks):
         cont = CONT_LAST if i == len(chunks) - 1 else i + 1
         frames.append(encode_fragment(Cfg3Fragment(cfg.idcode, cfg.time, cont, chunk, cfg.version)))
     return frames
-

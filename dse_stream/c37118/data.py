@@ -1,8 +1,11 @@
 """The data-frame hot path: ``DataFrameCodec`` compiles one decoder and one encoder per configuration.
 
-For a configuration, the whole data frame (header, every PMU block, CHK) is one precomputed ``struct`` layout, and
-the conversion to engineering units is generated straight-line Python (one expression per value, constants folded
-in), so decoding a frame is one ``unpack``, one CRC and a few arithmetic operations: no per-field loop, no lookups.
+For a configuration, the whole data frame (header, every PMU block, CHK) is one precomputed ``struct``
+layout, and
+the conversion to engineering units is generated straight-line Python (one expression per value, constants
+folded
+in), so decoding a frame is one ``unpack``, one CRC and a few arithmetic operations: no per-field loop, no
+lookups.
 The generated source is kept in ``DataFrameCodec.source`` for inspection.
 """
 
@@ -11,8 +14,8 @@ from __future__ import annotations
 import cmath
 import math
 import struct
-from binascii import crc_hqx
 import weakref
+from binascii import crc_hqx
 
 from .errors import ConfigMismatch, CrcMismatch, InvalidField, Truncated
 from .frames import (
@@ -51,7 +54,9 @@ def data_frame_size(config: ConfigFrame) -> int:
 
 
 def _fmt(x: float) -> str:
-    return repr(float(x))
+    """A float literal for the generated source (a hostile configuration may hold inf or NaN scales)."""
+    x = float(x)
+    return repr(x) if math.isfinite(x) else f"float({str(x)!r})"
 
 
 class _Gen:
@@ -89,9 +94,11 @@ class _Gen:
                         ang = b if th == 0.0 else f"({b}+{_fmt(th)})"
                         ph_exprs.append(f"_rect({mag}, {ang})")
                     else:
-                        e = f"({a}+{b}*_J)"
-                        if y != 1.0 or th != 0.0:
+                        e = f"_complex({a}, {b})"
+                        if th != 0.0:
                             e += "*" + self.const(cmath.rect(y, th))
+                        elif y != 1.0:  # a real factor: no cross terms (inf * 0 would make NaN)
+                            e += f"*{_fmt(y)}"
                         ph_exprs.append(e)
                 else:
                     sc = c.scale
@@ -104,8 +111,8 @@ class _Gen:
                             rot = self.const(cmath.rect(sc, th))
                             e = f"_complex({a}, {b})*{rot}"
                         else:
-                            e = f"_complex({a}*{_fmt(sc)}, {b}*{_fmt(sc)})"
-                        ph_exprs.append(f"({e} if {a} != -32768 and {b} != -32768 else _NANC)")
+                            e = f"{a}*{_fmt(sc)}+{b}*{self.const(sc * 1j)}"
+                        ph_exprs.append(f"({e} if {a} != -32768 != {b} else _NANC)")
             names += [f"f{k}", f"r{k}"]
             if f.freq_float:
                 freq, rocof = f"f{k}", f"r{k}"
@@ -150,7 +157,8 @@ class _Gen:
             f"        (_sync, _size, _idc, _soc, _fs, {', '.join(names)}, _chk) = _unpack(data)",
             "    except _struct_error:",
             "        raise _size_error(data) from None",
-            f"    if (_sync != 0xAA02 and _sync != 0xAA01) or _size != {size} or _idc != {self.config.idcode}:",
+            f"    if (_sync != 0xAA02 and _sync != 0xAA01) or _size != {size} "
+            f"or _idc != {self.config.idcode}:",
             "        raise _header_error(data)",
             "    t = _new(_Timestamp)",
             "    if _fs < 0x1000000:",
@@ -158,7 +166,8 @@ class _Gen:
             f"        _set_ts(t, {{'soc': _soc, 'fraction': _fs, 'time_base': {self.config.time_base}}})",
             "    else:",
             "        _set_ts(t, {'soc': _soc, 'fraction': _fs & 0xFFFFFF, 'time_base': "
-            f"{self.config.time_base}, 'quality': (_fs >> 24) & 15, 'leap_direction': bool(_fs & 0x40000000), "
+            f"{self.config.time_base}, 'quality': (_fs >> 24) & 15, "
+            "'leap_direction': bool(_fs & 0x40000000), "
             "'leap_occurred': bool(_fs & 0x20000000), 'leap_pending': bool(_fs & 0x10000000)})",
             *body,
             "    fr = _new(_DataFrame)",
@@ -171,7 +180,11 @@ class _Gen:
     # ------------------------------------------------------------------------------------------------- encode
     def encode_source(self) -> str:
         cfg3 = self.config.kind == 3
-        lines = ["def encode(frame):", "    pmus = frame.pmus", f"    if len(pmus) != {len(self.config.pmus)}:"]
+        lines = [
+            "def encode(frame):",
+            "    pmus = frame.pmus",
+            f"    if len(pmus) != {len(self.config.pmus)}:",
+        ]
         lines.append("        raise _count_error(frame)")
         args: list[str] = []
         for k, p in enumerate(self.config.pmus):
@@ -198,8 +211,10 @@ class _Gen:
                         lines.append(f"    x{k}_{i} = {mag}")
                         lines.append(f"    y{k}_{i} = {ang}")
                     else:
-                        if y != 1.0 or th != 0.0:
+                        if th != 0.0:
                             lines.append(f"    z = {v}/{self.const(cmath.rect(y, th))}")
+                        elif y != 1.0:
+                            lines.append(f"    z = {v}/{_fmt(y)}")
                         else:
                             lines.append(f"    z = {v}")
                         lines.append(f"    x{k}_{i} = z.real")
@@ -208,7 +223,9 @@ class _Gen:
                     sc = c.scale
                     th = c.angle_offset if cfg3 else 0.0
                     if sc == 0:
-                        raise InvalidField(f"PMU {p.idcode} phasor {c.name!r}: scale 0 cannot encode integer data")
+                        raise InvalidField(
+                            f"PMU {p.idcode} phasor {c.name!r}: scale 0 cannot encode integer data"
+                        )
                     if f.polar:
                         lines.append(f"    m, a = _polar({v})")
                         lines.append(f"    x{k}_{i} = _iu(m/{_fmt(sc)}, a)")
@@ -219,8 +236,10 @@ class _Gen:
                             lines.append(f"    z = {v}/{self.const(cmath.rect(sc, th))}")
                         else:
                             lines.append(f"    z = {v}/{_fmt(sc)}")
-                        lines.append(f"    x{k}_{i} = _ii(z.real)")
-                        lines.append(f"    y{k}_{i} = _ii(z.imag)")
+                        lines.append("    x = z.real")
+                        lines.append(f"    x{k}_{i} = _round(x) if x == x else -32768")
+                        lines.append("    x = z.imag")
+                        lines.append(f"    y{k}_{i} = _round(x) if x == x else -32768")
                 args += [f"x{k}_{i}", f"y{k}_{i}"]
             if f.freq_float:
                 args += [f"b{k}.freq", f"b{k}.rocof"]
@@ -235,27 +254,36 @@ class _Gen:
                     e = v if not c.offset else f"({v}-{_fmt(c.offset)})"
                     if c.scale != 1.0:
                         if c.scale == 0:
-                            raise InvalidField(f"PMU {p.idcode} analog {c.name!r}: ANSCALE 0 cannot be inverted")
+                            raise InvalidField(
+                                f"PMU {p.idcode} analog {c.name!r}: ANSCALE 0 cannot be inverted"
+                            )
                         e = f"{e}/{_fmt(c.scale)}"
                 elif f.analog_float:
                     e = v
                 else:
                     if c.scale == 0:
-                        raise InvalidField(f"PMU {p.idcode} analog {c.name!r}: scale 0 cannot encode integer data")
+                        raise InvalidField(
+                            f"PMU {p.idcode} analog {c.name!r}: scale 0 cannot encode integer data"
+                        )
                     e = v if c.scale == 1.0 else f"{v}/{_fmt(c.scale)}"
                 args.append(e if f.analog_float else f"_ii({e})")
             args += [f"dg{k}[{i}]" for i in range(len(p.digitals))]
         lines.append("    t = frame.time")
+        lines.append("    fs = t.fraction")
+        lines.append(
+            "    if t.quality or t.leap_direction or t.leap_occurred or t.leap_pending or fs > 0xFFFFFF:"
+        )
+        lines.append("        fs = t.fracsec")
         lines.append("    try:")
         lines.append(
             f"        out = _pack(0xAA, frame.version, {data_frame_size(self.config)}, {self.config.idcode}, "
-            f"t.soc, t.fracsec, {', '.join(args)})"
+            f"t.soc, fs, {', '.join(args)})"
         )
         lines.append("    except _struct_error as e:")
         lines.append("        raise _pack_error(frame, e) from None")
         lines.append("    if frame.version != 2 and frame.version != 1:")
         lines.append("        raise _version_error(frame)")
-        lines.append(f"    return out + _crc(out, 0xFFFF).to_bytes(2, 'big')")
+        lines.append("    return out + _crc(out, 0xFFFF).to_bytes(2, 'big')")
         return "\n".join(lines) + "\n"
 
 
@@ -289,11 +317,13 @@ class DataFrameCodec:
     """Compiled encoder/decoder for the data frames of one configuration.
 
     ``decode(data) -> DataFrame`` takes one whole frame (CHK checked, FRAMESIZE and IDCODE must match the
-    configuration). ``encode(frame) -> bytes``. Both raise ``C37118Error`` subclasses on bad input. ``size`` is
+    configuration). ``encode(frame) -> bytes``. Both raise ``C37118Error`` subclasses on bad input. ``size``
+    is
     the FRAMESIZE of every data frame of this configuration.
     """
 
-    # Keyed by id(config), not by the config itself: hashing a large frozen configuration on every lookup would
+    # Keyed by id(config), not by the config itself: hashing a large frozen configuration on every lookup
+    # would
     # cost more than the decode. The weak reference drops the entry when the configuration goes away.
     _cache: dict[int, tuple[weakref.ref, DataFrameCodec]] = {}
 
@@ -308,7 +338,12 @@ class DataFrameCodec:
         self._struct = struct.Struct(layout)
         gen = _Gen(config)
         dsrc, _ = gen.decode_source()
-        esrc = gen.encode_source()
+        try:
+            esrc = gen.encode_source()
+        except InvalidField as e:  # e.g. a zero scale: such data can be decoded, not encoded
+            esrc = "def encode(frame):\n    raise _InvalidField(_cannot_encode)\n"
+            gen.consts["_cannot_encode"] = str(e)
+            gen.consts["_InvalidField"] = InvalidField
         self.source = dsrc + "\n" + esrc
         ns: dict[str, object] = {
             "_unpack": self._struct.unpack,
@@ -326,6 +361,7 @@ class DataFrameCodec:
             "_NAN": math.nan,
             "_NANC": complex(math.nan, math.nan),
             "_ii": _ii,
+            "_round": round,
             "_iu": _iu,
             "_struct_error": struct.error,
             "_size_error": self._size_error,
@@ -337,7 +373,8 @@ class DataFrameCodec:
             "_version_error": self._version_error,
             **gen.consts,
         }
-        # Frozen dataclasses: the decoder fills the instance __dict__ in one step (what __init__ does, minus the
+        # Frozen dataclasses: the decoder fills the instance __dict__ in one step (what __init__ does, minus
+        # the
         # per-field object.__setattr__ call that would be most of the decode time).
         ns["_set_ts"] = _SET_TS
         ns["_set_pd"] = _SET_PD
@@ -382,7 +419,9 @@ class DataFrameCodec:
         if n != self.size:
             return self._size_error(data)
         calc = crc_hqx(data[: n - 2], 0xFFFF)
-        return CrcMismatch(f"data frame CHK 0x{(data[n - 2] << 8) | data[n - 1]:04X} != CRC-CCITT 0x{calc:04X}")
+        return CrcMismatch(
+            f"data frame CHK 0x{(data[n - 2] << 8) | data[n - 1]:04X} != CRC-CCITT 0x{calc:04X}"
+        )
 
     def _header_error(self, data: bytes) -> Exception:
         from .codec import peek_header
@@ -421,4 +460,3 @@ class DataFrameCodec:
 
 def _idcode(data: bytes) -> int | None:
     return (data[4] << 8) | data[5] if len(data) >= 6 else None
-

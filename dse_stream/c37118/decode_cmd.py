@@ -210,8 +210,13 @@ def frame_json(frame: Any, config: ConfigFrame | None = None) -> dict[str, Any]:
                     "digitals": list(block.digitals),
                 }
             )
-        return {"type": "data", "idcode": frame.idcode, **time_json(frame.time), "version": frame.version,
-                "pmus": pmus}
+        return {
+            "type": "data",
+            "idcode": frame.idcode,
+            **time_json(frame.time),
+            "version": frame.version,
+            "pmus": pmus,
+        }
     if isinstance(frame, ConfigFrame):
         return {
             "type": f"cfg{frame.kind}",
@@ -222,21 +227,38 @@ def frame_json(frame: Any, config: ConfigFrame | None = None) -> dict[str, Any]:
             "pmus": [_pmu_config_json(p, frame.kind) for p in frame.pmus],
         }
     if isinstance(frame, HeaderFrame):
-        return {"type": "header", "idcode": frame.idcode, **time_json(frame.time), "version": frame.version,
-                "text": frame.text}
+        return {
+            "type": "header",
+            "idcode": frame.idcode,
+            **time_json(frame.time),
+            "version": frame.version,
+            "text": frame.text,
+        }
     if isinstance(frame, CommandFrame):
         try:
             name = Command(frame.command).name
         except ValueError:
             name = None
-        out = {"type": "cmd", "idcode": frame.idcode, **time_json(frame.time), "version": frame.version,
-               "command": frame.command, "name": name}
+        out = {
+            "type": "cmd",
+            "idcode": frame.idcode,
+            **time_json(frame.time),
+            "version": frame.version,
+            "command": frame.command,
+            "name": name,
+        }
         if frame.extended:
             out["extended"] = frame.extended.hex()
         return out
     if isinstance(frame, Cfg3Fragment):  # only if the decoder hands a fragment through
-        return {"type": "cfg3", "idcode": frame.idcode, **time_json(frame.time), "version": frame.version,
-                "cont_idx": frame.cont_idx, "fragment_bytes": len(frame.payload)}
+        return {
+            "type": "cfg3",
+            "idcode": frame.idcode,
+            **time_json(frame.time),
+            "version": frame.version,
+            "cont_idx": frame.cont_idx,
+            "fragment_bytes": len(frame.payload),
+        }
     raise TypeError(f"not a C37.118 frame: {type(frame).__name__}")
 
 
@@ -334,7 +356,12 @@ def run(args: argparse.Namespace, out: TextIO | None = None, err: TextIO | None 
     except BrokenPipeError:  # e.g. piped into `head`
         return 0
     if args.summary:
-        summary = {"file": str(args.file), "kind": reader.kind, "frames": dict(counts),
-                   "errors": dict(error_kinds), "capture": vars(reader.stats)}
+        summary = {
+            "file": str(args.file),
+            "kind": reader.kind,
+            "frames": dict(counts),
+            "errors": dict(error_kinds),
+            "capture": vars(reader.stats),
+        }
         err.write(json.dumps(summary) + "\n")
     return 1 if args.strict and counts["error"] else 0

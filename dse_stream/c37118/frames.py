@@ -1,11 +1,15 @@
 """Frame types of IEEE C37.118.2 (2011, SYNC version 2) and C37.118-2005 (version 1), as frozen dataclasses.
 
-Values are in engineering units: phasors are complex volts or amperes (after PHUNIT / PHSCALE scaling), FREQ is the
-absolute frequency in Hz, ROCOF is in Hz/s, analogs are scaled, digitals are raw 16-bit words. Missing values (the
+Values are in engineering units: phasors are complex volts or amperes (after PHUNIT / PHSCALE scaling), FREQ
+is the
+absolute frequency in Hz, ROCOF is in Hz/s, analogs are scaled, digitals are raw 16-bit words. Missing values
+(the
 integer filler 0x8000 or a float NaN on the wire) are NaN.
 
-The codecs live in ``codec.py`` (``encode_frame``, ``decode_frame``, ``peek_header``), ``config.py`` (CFG-1/2/3,
-CFG-3 fragments) and ``data.py`` (``DataFrameCodec``, the compiled data-frame hot path); ``encode_frame`` and friends
+The codecs live in ``codec.py`` (``encode_frame``, ``decode_frame``, ``peek_header``), ``config.py``
+(CFG-1/2/3,
+CFG-3 fragments) and ``data.py`` (``DataFrameCodec``, the compiled data-frame hot path); ``encode_frame`` and
+friends
 are also reachable from this module for convenience.
 """
 
@@ -54,19 +58,24 @@ class Command(IntEnum):
     EXTENDED = 8
 
 
-# --------------------------------------------------------------------------------------------------- time stamps
+# --------------------------------------------------------------------------------------------------- time
+# stamps
 
 _TQ_LEAP_DIRECTION = 0x40  # 1 = the pending leap second is deleted, 0 = added
 _TQ_LEAP_OCCURRED = 0x20
 _TQ_LEAP_PENDING = 0x10
 
 
-@dataclass(frozen=True)  # no __slots__: the compiled decoder fills __dict__ in one step (defaults stay on the class)
+@dataclass(
+    frozen=True
+)  # no __slots__: the compiled decoder fills __dict__ in one step (defaults stay on the class)
 class Timestamp:
     """SOC + FRACSEC: ``seconds = soc + fraction / time_base``.
 
-    soc: UNIX seconds (uint32). fraction: FRACSEC bits 23-0, counts of 1/time_base s (the full 24 bits are kept,
-    TIME_BASE may be up to 16,777,215). quality: message time quality code, FRACSEC bits 27-24 (0 = locked to UTC,
+    soc: UNIX seconds (uint32). fraction: FRACSEC bits 23-0, counts of 1/time_base s (the full 24 bits are
+    kept,
+    TIME_BASE may be up to 16,777,215). quality: message time quality code, FRACSEC bits 27-24 (0 = locked to
+    UTC,
     0xF = fault). leap_direction: bit 30 (True = the pending leap second is deleted). leap_occurred: bit 29.
     leap_pending: bit 28.
     """
@@ -111,7 +120,8 @@ class Timestamp:
 
     @classmethod
     def from_seconds(cls, t: float, time_base: int = DEFAULT_TIME_BASE, quality: int = 0) -> Timestamp:
-        """UNIX seconds -> Timestamp; the fraction is rounded to the nearest count (a full second carries into soc)."""
+        """UNIX seconds -> Timestamp; the fraction is rounded to the nearest count (a full second carries
+        into soc)."""
         soc = math.floor(t)
         fraction = round((t - soc) * time_base)
         if fraction >= time_base:
@@ -151,19 +161,23 @@ _STAT_FIELDS = {
 class Stat(int):
     """The 16-bit STAT word of one PMU block, with a property per field (Table 7 of C37.118.2-2011).
 
-    ``Stat(0x8000)`` wraps a raw word; ``Stat(data_error=2, trigger=True, trigger_reason=9)`` builds one from fields
+    ``Stat(0x8000)`` wraps a raw word; ``Stat(data_error=2, trigger=True, trigger_reason=9)`` builds one from
+    fields
     (keywords are OR-ed into the first argument).
 
-    - data_error (bits 15-14): 0 good, 1 PMU error (no information about data), 2 PMU in test mode or absent data
+    - data_error (bits 15-14): 0 good, 1 PMU error (no information about data), 2 PMU in test mode or absent
+    data
       tags inserted (do not use values), 3 PMU error (do not use values).
     - sync_error (bit 13): True = PMU not synchronised to UTC.
     - sorting (bit 12): True = data sorted by arrival, False = by time stamp.
     - trigger (bit 11): PMU trigger detected.
     - config_change (bit 10): configuration will change within a minute.
     - data_modified (bit 9): data modified by post-processing.
-    - time_quality (bits 8-6): PMU time quality code (0 = not used, 1 = max time error < 100 ns, ... 7 = > 10 ms).
+    - time_quality (bits 8-6): PMU time quality code (0 = not used, 1 = max time error < 100 ns, ... 7 = > 10
+    ms).
     - unlocked_time (bits 5-4): 0 locked or unlocked < 10 s, 1 10-100 s, 2 100-1000 s, 3 > 1000 s.
-    - trigger_reason (bits 3-0): 0 manual, 1 magnitude low, 2 magnitude high, 3 phase-angle diff, 4 frequency high or
+    - trigger_reason (bits 3-0): 0 manual, 1 magnitude low, 2 magnitude high, 3 phase-angle diff, 4 frequency
+    high or
       low, 5 df/dt high, 6 reserved, 7 digital, 8-15 user defined.
     (Bits 8-4 were reserved in the 2005 standard.)
     """
@@ -233,7 +247,8 @@ class Stat(int):
         return f"Stat(0x{int(self):04X})"
 
 
-# ------------------------------------------------------------------------------------------------ configuration
+# ------------------------------------------------------------------------------------------------
+# configuration
 
 
 @dataclass(frozen=True, slots=True)
@@ -258,7 +273,8 @@ class PhasorChannel:
     """One phasor channel.
 
     name: CHNAM. current: True for a current phasor (amperes), False for voltage (volts).
-    scale: for CFG-1/CFG-2, the PHUNIT conversion factor in V or A per bit (a multiple of 1e-5, applied to integer
+    scale: for CFG-1/CFG-2, the PHUNIT conversion factor in V or A per bit (a multiple of 1e-5, applied to
+    integer
     phasors only, ignored for float phasors as the standard says); for CFG-3, the PHSCALE magnitude factor Y
     (float32), applied to integer and float phasors alike.
     CFG-3 only: angle_offset (PHSCALE angle adjustment, radians, added to every angle), modification (16-bit
@@ -280,7 +296,8 @@ class AnalogChannel:
     """One analog channel.
 
     name: CHNAM. kind: ANUNIT high byte (0 single point-on-wave, 1 RMS, 2 peak, 65-255 user defined).
-    scale: CFG-1/CFG-2: the signed 24-bit ANUNIT word, applied as a factor to integer analogs (ignored for float
+    scale: CFG-1/CFG-2: the signed 24-bit ANUNIT word, applied as a factor to integer analogs (ignored for
+    float
     analogs); CFG-3: ANSCALE magnitude factor M (float32) applied to all analogs as ``M * x + offset``.
     offset: CFG-3 only, ANSCALE offset B.
     """
@@ -335,7 +352,8 @@ class PmuConfig:
 class ConfigFrame:
     """CFG-1 (kind 1: what the PMU can send), CFG-2 (kind 2: what it sends) or CFG-3 (kind 3: extended).
 
-    time_base: TIME_BASE (fraction counts per second, up to 16,777,215). data_rate: DATA_RATE, frames per second
+    time_base: TIME_BASE (fraction counts per second, up to 16,777,215). data_rate: DATA_RATE, frames per
+    second
     when positive, seconds per frame when negative. pmus: one PmuConfig per PMU block, in data-frame order.
     """
 
@@ -375,14 +393,18 @@ class ConfigFrame:
         raise KeyError(f"no PMU block with IDCODE {idcode} in this configuration")
 
 
-# ------------------------------------------------------------------------------------------------- data, others
+# ------------------------------------------------------------------------------------------------- data,
+# others
 
 
-@dataclass(frozen=True)  # no __slots__: the compiled decoder fills __dict__ in one step (defaults stay on the class)
+@dataclass(
+    frozen=True
+)  # no __slots__: the compiled decoder fills __dict__ in one step (defaults stay on the class)
 class PmuData:
     """One PMU block of a data frame, in engineering units.
 
-    phasors: complex V or A, one per configured phasor. freq: absolute Hz. rocof: Hz/s. analogs: scaled floats.
+    phasors: complex V or A, one per configured phasor. freq: absolute Hz. rocof: Hz/s. analogs: scaled
+    floats.
     digitals: 16-bit words. Missing values are NaN.
     """
 
@@ -394,7 +416,9 @@ class PmuData:
     digitals: tuple[int, ...] = ()
 
 
-@dataclass(frozen=True)  # no __slots__: the compiled decoder fills __dict__ in one step (defaults stay on the class)
+@dataclass(
+    frozen=True
+)  # no __slots__: the compiled decoder fills __dict__ in one step (defaults stay on the class)
 class DataFrame:
     """A data frame: one PmuData per PMU block of its configuration."""
 
@@ -436,7 +460,8 @@ class CommandFrame:
 class Cfg3Fragment:
     """One frame of a fragmented CFG-3 (CONT_IDX != 0), as ``decode_frame`` returns it.
 
-    cont_idx: 1 = first, 2..65534 = following, 0xFFFF = last. payload: this fragment's share of the CFG-3 body (the
+    cont_idx: 1 = first, 2..65534 = following, 0xFFFF = last. payload: this fragment's share of the CFG-3
+    body (the
     bytes after CONT_IDX and before CHK). ``StreamDecoder`` reassembles them; so does ``reassemble_cfg3``.
     """
 
@@ -455,7 +480,8 @@ _CODEC_NAMES = ("encode_frame", "decode_frame", "peek_header", "DataFrameCodec",
 
 
 def __getattr__(name: str) -> Any:
-    # The codecs import the dataclasses above; expose them here lazily so `from .frames import encode_frame` works
+    # The codecs import the dataclasses above; expose them here lazily so `from .frames import encode_frame`
+    # works
     # without a circular import.
     if name in _CODEC_NAMES:
         from . import codec

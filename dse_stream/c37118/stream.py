@@ -1,6 +1,7 @@
 """Byte-stream side of the codec (sans-IO): cut a TCP byte stream (or a raw capture file) into frames.
 
-``FrameReader`` finds, validates and returns whole frames as bytes; ``StreamDecoder`` decodes them, keeping the
+``FrameReader`` finds, validates and returns whole frames as bytes; ``StreamDecoder`` decodes them, keeping
+the
 latest configuration of every stream so that data frames can be decoded, and reassembling CFG-3 fragments.
 Neither does any I/O: feed them bytes from wherever they come.
 """
@@ -45,7 +46,8 @@ MAX_PENDING_FRAGMENTS = 1024
 class FrameReader:
     """Cut a byte stream into validated frames.
 
-    ``feed(chunk)`` returns, in stream order, each whole frame (``bytes``, SYNC/FRAMESIZE/CHK checked) and each
+    ``feed(chunk)`` returns, in stream order, each whole frame (``bytes``, SYNC/FRAMESIZE/CHK checked) and
+    each
     error (a ``C37118Error`` with ``.offset`` = absolute byte offset in the stream).
 
     Guarantees:
@@ -53,20 +55,25 @@ class FrameReader:
     - never raises on bad bytes; after an error it skips to the next 0xAA byte that starts a valid frame;
       every loss of sync is reported once, as one error at the offset where it happened (the bytes skipped
       while resynchronising are part of that error), and counted in ``errors`` by kind;
-    - the output does not depend on how the bytes are chunked: a decision is taken only when the bytes it needs
+    - the output does not depend on how the bytes are chunked: a decision is taken only when the bytes it
+    needs
       have all arrived, so feeding byte by byte or all at once gives the same frames and errors;
-    - memory is bounded by one maximum frame (``max_frame_size`` <= 65,535) plus the chunk being fed; nothing is
+    - memory is bounded by one maximum frame (``max_frame_size`` <= 65,535) plus the chunk being fed; nothing
+    is
       allocated from a length read off the wire beyond that bound;
     - time is linear in the bytes fed: every byte is scanned for SYNC once, a whole frame is copied once, and
       a CRC is computed only over a candidate whose header is plausible (0xAA, a valid type/version byte, a
-      FRAMESIZE in range). A candidate that fails its CRC is rescanned from its second byte so that a good frame
+      FRAMESIZE in range). A candidate that fails its CRC is rescanned from its second byte so that a good
+      frame
       hidden behind a truncated one is not lost; that rescan costs at most ``max_frame_size`` bytes per false
       candidate, which only crafted input produces in bulk (lower ``max_frame_size`` to bound it further).
     """
 
     def __init__(self, max_frame_size: int = MAX_FRAME_SIZE) -> None:
         if not MIN_FRAME_SIZE <= max_frame_size <= MAX_FRAME_SIZE:
-            raise ValueError(f"max_frame_size must be in {MIN_FRAME_SIZE}..{MAX_FRAME_SIZE}, got {max_frame_size}")
+            raise ValueError(
+                f"max_frame_size must be in {MIN_FRAME_SIZE}..{MAX_FRAME_SIZE}, got {max_frame_size}"
+            )
         self.max_frame_size = max_frame_size
         self.errors: Counter[str] = Counter()
         self.frames = 0
@@ -88,7 +95,9 @@ class FrameReader:
         """Add bytes; return the frames and errors they complete, in stream order."""
         return [item for _, item in self.feed_with_offsets(chunk)]
 
-    def feed_with_offsets(self, chunk: bytes | bytearray | memoryview) -> list[tuple[int, bytes | C37118Error]]:
+    def feed_with_offsets(
+        self, chunk: bytes | bytearray | memoryview
+    ) -> list[tuple[int, bytes | C37118Error]]:
         """As ``feed``, with the stream offset of each frame or error."""
         buf = self._buf
         buf += chunk
@@ -102,7 +111,10 @@ class FrameReader:
                     self._error(
                         out,
                         pos,
-                        BadSync(f"byte 0x{buf[pos]:02X} where a frame should start (SYNC 0xAA); skipping to the next"),
+                        BadSync(
+                            f"byte 0x{buf[pos]:02X} where a frame should start (SYNC 0xAA); "
+                            "skipping to the next"
+                        ),
                     )
                 j = buf.find(SYNC_BYTE, pos + 1)
                 pos = n if j < 0 else j
@@ -115,7 +127,9 @@ class FrameReader:
             if b1 & 0x80:
                 err = BadSync(f"SYNC second byte 0x{b1:02X} has the reserved bit 7 set")
             elif (b1 & 0x0F) not in (1, 2):
-                err = BadVersion(f"SYNC version {b1 & 0x0F} (byte 0x{b1:02X}); only 1 (2005) and 2 (2011) exist")
+                err = BadVersion(
+                    f"SYNC version {b1 & 0x0F} (byte 0x{b1:02X}); only 1 (2005) and 2 (2011) exist"
+                )
             elif (b1 >> 4) > 5:
                 err = UnknownFrameType(f"SYNC frame type {b1 >> 4} (byte 0x{b1:02X}) is not defined")
             elif not MIN_FRAME_SIZE <= size <= limit:
@@ -194,7 +208,9 @@ class StreamDecoder:
         """Add bytes from the stream; return the frames and errors they complete, in stream order."""
         return [item for _, item in self.feed_with_offsets(chunk)]
 
-    def feed_with_offsets(self, chunk: bytes | bytearray | memoryview) -> list[tuple[int, Frame | C37118Error]]:
+    def feed_with_offsets(
+        self, chunk: bytes | bytearray | memoryview
+    ) -> list[tuple[int, Frame | C37118Error]]:
         """As ``feed``, with the stream offset of each frame or error."""
         out: list[tuple[int, Frame | C37118Error]] = []
         for off, item in self.reader.feed_with_offsets(chunk):
@@ -210,16 +226,21 @@ class StreamDecoder:
         """End of stream: a frame cut short, or CFG-3 fragments never completed, come back as errors."""
         out = self.reader.finish()
         for idcode, frags in self._fragments.items():
-            err = FragmentError(f"stream ended with {len(frags)} CFG-3 fragments of IDCODE {idcode} unfinished")
+            err = FragmentError(
+                f"stream ended with {len(frags)} CFG-3 fragments of IDCODE {idcode} unfinished"
+            )
             self.errors[err.kind] += 1
             out.append(err)
         self._fragments.clear()
         return out
 
-    def decode(self, frame: bytes | bytearray | memoryview, offset: int | None = None) -> Frame | C37118Error | None:
+    def decode(
+        self, frame: bytes | bytearray | memoryview, offset: int | None = None
+    ) -> Frame | C37118Error | None:
         """Decode one whole frame (e.g. a UDP datagram) with the tracked configurations.
 
-        Returns the frame, a ``C37118Error`` (counted in ``errors``, ``.offset`` set to ``offset``), or None for
+        Returns the frame, a ``C37118Error`` (counted in ``errors``, ``.offset`` set to ``offset``), or None
+        for
         a CFG-3 fragment that does not complete a configuration yet.
         """
         try:
@@ -270,13 +291,16 @@ class StreamDecoder:
             self._fragments[frag.idcode] = [frag]
             return None
         if not frags:
-            raise FragmentError(f"CFG-3 fragment CONT_IDX {frag.cont_idx} (IDCODE {frag.idcode}) without a first one")
+            raise FragmentError(
+                f"CFG-3 fragment CONT_IDX {frag.cont_idx} (IDCODE {frag.idcode}) without a first one"
+            )
         frags.append(frag)
         if frag.cont_idx != CONT_LAST:
             if frag.cont_idx != len(frags) or len(frags) > MAX_PENDING_FRAGMENTS:
                 del self._fragments[frag.idcode]
                 raise FragmentError(
-                    f"CFG-3 fragment CONT_IDX {frag.cont_idx} (IDCODE {frag.idcode}) where {len(frags)} was expected"
+                    f"CFG-3 fragment CONT_IDX {frag.cont_idx} (IDCODE {frag.idcode}) where "
+                    f"{len(frags)} was expected"
                 )
             return None
         del self._fragments[frag.idcode]

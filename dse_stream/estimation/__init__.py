@@ -22,7 +22,6 @@ from .model import (
     outputs,
     propagate,
     rk4_step,
-    warm_up,
 )
 from .noise import (
     PRESETS,
@@ -34,7 +33,7 @@ from .noise import (
     noise_from_dict,
     noise_preset,
 )
-from .registry import FILTERS, make_filter
+from .registry import FILTERS, make_filter, warm_up
 from .ukf import UnscentedKalmanFilter
 
 __all__ = [

@@ -221,11 +221,15 @@ class FilterBase:
             return np.zeros((self.G, 1))
         if u is None:
             raise ValueError("inputs u = (Tm, Efd, Vt, theta) are required")
-        k = len(u)
-        U = np.empty((self.G, k))
-        for i in range(k):
-            U[:, i] = u[i]
-        if not np.isfinite(U).all():
+        try:  # fast path: all scalars, or all arrays of one shape
+            arr = np.asarray(u, dtype=float)
+        except ValueError:
+            arr = np.stack(np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in u)))
+        if arr.ndim == 1:
+            U = arr[None, :] if self.G == 1 else np.tile(arr, (self.G, 1))
+        else:
+            U = np.ascontiguousarray(np.broadcast_to(arr.T, (self.G, arr.shape[0])))
+        if not math.isfinite(U.sum()):
             bad = ~np.isfinite(U)
             rows = bad.any(axis=1)
             status[rows] |= hl.BAD_INPUT

@@ -27,7 +27,7 @@ from .noise import MeasurementNoise
 DEFAULT_MEMBERS = 100
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def ensemble_stats(E, mean, cov):  # pragma: no cover - jitted
     """Sample mean (G, n) and covariance (G, n, n) (divisor N - 1) of the ensembles ``E`` (G, N, n)."""
     G, N, n = E.shape
@@ -47,9 +47,12 @@ def ensemble_stats(E, mean, cov):  # pragma: no cover - jitted
                 cov[g, j, i] = s
 
 
-@njit(cache=True)
-def forecast_noise(E, W, LQ, sq, inflation, bad):  # pragma: no cover - jitted
-    """``E += sq * W @ LQ^T`` (unless ``W`` is empty), inflate the anomalies, flag non-finite ensembles."""
+@njit(cache=True, error_model="numpy")
+def forecast_noise(E, W, LQ, sq, inflation, mean, good, bad):  # pragma: no cover - jitted
+    """``E += sq * W @ LQ^T`` (unless ``W`` is empty), inflate the anomalies, ensemble ``mean`` (G, n).
+
+    ``bad[g]`` is set when generator ``g``'s ensemble holds a non-finite value; else ``good[g] = mean[g]``.
+    """
     G, N, n = E.shape
     add = W.shape[0] > 0
     xbar = np.empty(n)
@@ -70,15 +73,25 @@ def forecast_noise(E, W, LQ, sq, inflation, bad):  # pragma: no cover - jitted
             for k in range(N):
                 for j in range(n):
                     E[g, k, j] = xbar[j] + inflation * (E[g, k, j] - xbar[j])
-        bad[g] = not all_finite(E[g])
+        for j in range(n):
+            s = 0.0
+            for k in range(N):
+                s += E[g, k, j]
+            mean[g, j] = s / N
+        bad[g] = not all_finite(mean[g])
+        if not bad[g]:
+            good[g] = mean[g]
 
 
-@njit(cache=True)
-def enkf_analysis(E, Zs, Z, V, R, noise_mean, gate, threshold, nis, status):  # pragma: no cover - jitted
+@njit(cache=True, error_model="numpy")
+def enkf_analysis(E, Zs, Z, V, LR, R, noise_mean, gate, threshold, nis, mean, good, bad,
+                  status):  # pragma: no cover - jitted
     """Perturbed-observation analysis of each ensemble ``E`` (G, N, n) in place; see the module docstring.
 
     ``Zs`` (G, N, m) = ``h(E)``, ``Z`` (G, m) (non-finite: no update, ``MISSING``), ``V`` (G, N, m) the
-    members' noise draws, ``R`` (G, m, m), ``noise_mean`` (G, m) the noise's mean (for the NIS).
+    members' noise draws, or standard normals turned into ``N(0, R)`` draws by ``LR`` (G, m, m) (the
+    Cholesky factor of ``R``) when ``LR`` is not empty; ``noise_mean`` (G, m) the noise's mean (for the
+    NIS). Writes the ensemble ``mean``; ``bad``/``good`` as in :func:`forecast_noise`.
     """
     G, N, n = E.shape
     m = Zs.shape[2]
@@ -90,66 +103,94 @@ def enkf_analysis(E, Zs, Z, V, R, noise_mean, gate, threshold, nis, status):  # 
     L = np.empty((m, m))
     K = np.empty((n, m))
     nu = np.empty(m)
+    v = np.empty(m)
+    transform = LR.shape[0] > 0
     for g in range(G):
         nis[g] = np.nan
-        if not all_finite(Z[g]):
-            status[g] |= MISSING
-            continue
-        if not all_finite(Zs[g]):
-            status[g] |= MISSING | RESET
-            continue
+        _analysis_one(E, Zs, Z, V, LR, R, noise_mean, gate, threshold, nis, status, g, transform,
+                      xbar, zbar, Pxz, S, Sinv, L, K, nu, v)
         for j in range(n):
             s = 0.0
             for k in range(N):
                 s += E[g, k, j]
-            xbar[j] = s / N
+            mean[g, j] = s / N
+        bad[g] = not all_finite(mean[g])
+        if not bad[g]:
+            good[g] = mean[g]
+
+
+@njit(cache=True, error_model="numpy")
+def _analysis_one(E, Zs, Z, V, LR, R, noise_mean, gate, threshold, nis, status, g, transform,
+                  xbar, zbar, Pxz, S, Sinv, L, K, nu, v):  # pragma: no cover - jitted
+    G, N, n = E.shape
+    m = Zs.shape[2]
+    if not all_finite(Z[g]):
+        status[g] |= MISSING
+        return
+    if not all_finite(Zs[g]):
+        status[g] |= MISSING | RESET
+        return
+    for j in range(n):
+        s = 0.0
+        for k in range(N):
+            s += E[g, k, j]
+        xbar[j] = s / N
+    for j in range(m):
+        s = 0.0
+        for k in range(N):
+            s += Zs[g, k, j]
+        zbar[j] = s / N
+    for i in range(n):
         for j in range(m):
             s = 0.0
             for k in range(N):
-                s += Zs[g, k, j]
-            zbar[j] = s / N
+                s += (E[g, k, i] - xbar[i]) * (Zs[g, k, j] - zbar[j])
+            Pxz[i, j] = s / (N - 1)
+    for i in range(m):
+        for j in range(m):
+            s = 0.0
+            for k in range(N):
+                s += (Zs[g, k, i] - zbar[i]) * (Zs[g, k, j] - zbar[j])
+            S[i, j] = s / (N - 1) + R[g, i, j]
+    logdet, st = spd_inverse_logdet(S, Sinv, L)
+    if st == 2:
+        status[g] |= MISSING | RESET
+        return
+    for i in range(m):
+        nu[i] = Z[g, i] - zbar[i] - noise_mean[g, i]
+    q = 0.0
+    for i in range(m):
+        for j in range(m):
+            q += nu[i] * Sinv[i, j] * nu[j]
+    nis[g] = q
+    if q > threshold:
+        status[g] |= OUTLIER
+    if q > gate:
+        status[g] |= REJECTED
+        return
+    for i in range(n):
+        for j in range(m):
+            s = 0.0
+            for k in range(m):
+                s += Pxz[i, k] * Sinv[k, j]
+            K[i, j] = s
+    for k in range(N):
+        if transform:
+            for i in range(m):
+                s = 0.0
+                for j in range(i + 1):
+                    s += LR[g, i, j] * V[g, k, j]
+                v[i] = s
+        else:
+            for i in range(m):
+                v[i] = V[g, k, i]
+        for j in range(m):
+            nu[j] = Z[g, j] - Zs[g, k, j] - v[j]
         for i in range(n):
+            s = 0.0
             for j in range(m):
-                s = 0.0
-                for k in range(N):
-                    s += (E[g, k, i] - xbar[i]) * (Zs[g, k, j] - zbar[j])
-                Pxz[i, j] = s / (N - 1)
-        for i in range(m):
-            for j in range(m):
-                s = 0.0
-                for k in range(N):
-                    s += (Zs[g, k, i] - zbar[i]) * (Zs[g, k, j] - zbar[j])
-                S[i, j] = s / (N - 1) + R[g, i, j]
-        logdet, st = spd_inverse_logdet(S, Sinv, L)
-        if st == 2:
-            status[g] |= MISSING | RESET
-            continue
-        for i in range(m):
-            nu[i] = Z[g, i] - zbar[i] - noise_mean[g, i]
-        q = 0.0
-        for i in range(m):
-            for j in range(m):
-                q += nu[i] * Sinv[i, j] * nu[j]
-        nis[g] = q
-        if q > threshold:
-            status[g] |= OUTLIER
-        if q > gate:
-            status[g] |= REJECTED
-            continue
-        for i in range(n):
-            for j in range(m):
-                s = 0.0
-                for k in range(m):
-                    s += Pxz[i, k] * Sinv[k, j]
-                K[i, j] = s
-        for k in range(N):
-            for j in range(m):
-                nu[j] = Z[g, j] - Zs[g, k, j] - V[g, k, j]
-            for i in range(n):
-                s = 0.0
-                for j in range(m):
-                    s += K[i, j] * nu[j]
-                E[g, k, i] += s
+                s += K[i, j] * nu[j]
+            E[g, k, i] += s
 
 
 class EnsembleKalmanFilter(FilterBase):
@@ -204,7 +245,11 @@ class EnsembleKalmanFilter(FilterBase):
             self._noise_mean = np.zeros((self.G, self.m))
         self._mean = np.empty((self.G, self.n))
         self._cov = np.empty((self.G, self.n, self.n))
+        self._cov_valid = False  # the sample covariance is computed when it is asked for
         self._empty = np.empty((0, 0, 0))
+        self._W = np.empty((self.G, self.members, self.n))
+        self._V = np.empty((self.G, self.members, self.m))
+        self._bad = np.zeros(self.G, dtype=np.bool_)
         self._restart()
 
     @property
@@ -213,7 +258,7 @@ class EnsembleKalmanFilter(FilterBase):
 
     @property
     def cov(self) -> np.ndarray:
-        return self._out(self._cov)
+        return self._out(self._cov_batch())
 
     @property
     def ensemble(self) -> np.ndarray:
@@ -221,11 +266,17 @@ class EnsembleKalmanFilter(FilterBase):
         return self._out(self._E)
 
     def _cov_batch(self) -> np.ndarray:
+        if not self._cov_valid:
+            ensemble_stats(self._E, self._mean, self._cov)
+            self._cov_valid = True
         return self._cov
 
-    def _normals(self, tail: tuple[int, ...], rows: np.ndarray | None = None) -> np.ndarray:
-        """Standard normals ``(G, *tail)`` (or for the generators ``rows`` only)."""
+    def _normals(self, tail: tuple[int, ...], rows: np.ndarray | None = None,
+                 out: np.ndarray | None = None) -> np.ndarray:
+        """Standard normals ``(G, *tail)`` (or for the generators ``rows`` only), into ``out`` if given."""
         if self._rngs is None:
+            if out is not None:
+                return self.rng.standard_normal(out=out)
             count = self.G if rows is None else int(np.count_nonzero(rows))
             return self.rng.standard_normal((count, *tail))
         idx = range(self.G) if rows is None else np.flatnonzero(rows)
@@ -241,10 +292,12 @@ class EnsembleKalmanFilter(FilterBase):
     def _restart(self) -> None:
         self._E = self._draw(self._x0, self._P0)
         ensemble_stats(self._E, self._mean, self._cov)
+        self._cov_valid = True
 
     def _reset_cov(self) -> None:
         self._E = self._draw(self._mean, self._P0)
         ensemble_stats(self._E, self._mean, self._cov)
+        self._cov_valid = True
 
     def _repair(self, bad: np.ndarray, status: np.ndarray) -> None:
         """Redraw the ensembles of the generators ``bad`` (G,) around their last good mean from ``P0``."""
@@ -255,17 +308,12 @@ class EnsembleKalmanFilter(FilterBase):
         status = np.zeros(self.G, dtype=np.int64)
         E = self.model.propagate(self._E, U0, U1, dt)
         if self._LQ is not None:
-            W = self._normals(E.shape[1:])
+            W, LQ = self._normals(E.shape[1:], out=self._W), self._LQ
         else:
-            W = self._empty
-        bad = np.zeros(self.G, dtype=np.bool_)
-        forecast_noise(E, W, self._LQ if self._LQ is not None else self._empty, np.sqrt(qscale),
-                       self.inflation, bad)
+            W = LQ = self._empty
+        forecast_noise(E, W, LQ, np.sqrt(qscale), self.inflation, self._mean, self._good, self._bad)
         self._E = E
-        if bad.any():
-            self._repair(bad, status)
-        ensemble_stats(self._E, self._mean, self._cov)
-        self._good[~bad] = self._mean[~bad]
+        self._after(status)
         return status
 
     def _update(self, Z: np.ndarray, U: np.ndarray) -> np.ndarray:
@@ -276,14 +324,18 @@ class EnsembleKalmanFilter(FilterBase):
                 V = self.noise.sample((self.G, self.members), rng=self.rng)
             else:
                 V = np.stack([self.noise.sample(self.members, rng=r) for r in self._rngs])
+            LR = self._empty
         else:
-            V = self._normals((self.members, self.m)) @ np.swapaxes(self._LR, -1, -2)
-        enkf_analysis(self._E, Zs, Z, V, self._R, self._noise_mean, self.gate, self.outlier_threshold,
-                      self._nis, status)
-        ensemble_stats(self._E, self._mean, self._cov)
-        bad = ~np.isfinite(self._mean).all(axis=1)
-        if bad.any():
-            self._repair(bad, status)
-            ensemble_stats(self._E, self._mean, self._cov)
-        self._good[~bad] = self._mean[~bad]
+            V, LR = self._normals((self.members, self.m), out=self._V), self._LR
+        enkf_analysis(self._E, Zs, Z, V, LR, self._R, self._noise_mean, self.gate, self.outlier_threshold,
+                      self._nis, self._mean, self._good, self._bad, status)
+        self._after(status)
         return status
+
+    def _after(self, status: np.ndarray) -> None:
+        self._cov_valid = False
+        if self._bad.any():
+            self._repair(self._bad, status)
+            ensemble_stats(self._E, self._mean, self._cov)
+            self._cov_valid = True
+            self._good[self._bad] = self._mean[self._bad]

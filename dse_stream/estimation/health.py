@@ -35,7 +35,7 @@ COUNT_NAMES = ("predicts", "updates", "missing", "outliers", "rejected", "recove
 _N_FLAGS = len(FLAG_NAMES)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def tally(status, flags, counts, is_update):  # pragma: no cover - jitted
     """OR ``status`` (G,) into the cycle ``flags`` (G,) and count each set bit into ``counts`` (G, 9)."""
     for g in range(status.shape[0]):
@@ -96,13 +96,15 @@ class FilterHealth:
 def snapshot(name: str, nis: np.ndarray, n_outputs: int, cov: np.ndarray, flags: np.ndarray,
              counts: np.ndarray, single: bool) -> FilterHealth:
     """Build a :class:`FilterHealth` from a filter's per-generator arrays (copies them)."""
-    trace = np.trace(cov, axis1=-2, axis2=-1)
-
-    def pick(a):
-        return a[0].item() if single else a.copy()
-
-    fields = {name_: pick((flags & bit) != 0) for bit, name_ in FLAG_NAMES.items()}
+    if single:
+        f = int(flags[0])
+        c = counts[0].tolist()
+        fields: dict = {k: bool(f & bit) for bit, k in FLAG_NAMES.items()}
+        trace = float(sum(cov[0, i, i] for i in range(cov.shape[-1])))
+        return FilterHealth(name=name, nis=float(nis[0]), nis_dof=n_outputs, trace=trace,
+                            counts=dict(zip(COUNT_NAMES, c, strict=True)), **fields)
+    fields = {k: (flags & bit) != 0 for bit, k in FLAG_NAMES.items()}
     return FilterHealth(
-        name=name, nis=pick(nis), nis_dof=n_outputs, trace=pick(trace),
-        counts={k: pick(counts[:, i]) for i, k in enumerate(COUNT_NAMES)}, **fields,
+        name=name, nis=nis.copy(), nis_dof=n_outputs, trace=np.trace(cov, axis1=-2, axis2=-1),
+        counts={k: counts[:, i].copy() for i, k in enumerate(COUNT_NAMES)}, **fields,
     )

@@ -19,7 +19,7 @@ EIG_FLOOR_REL = 1e-12
 """Eigenvalue floor of the last-resort repair, relative to the largest eigenvalue."""
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def cholesky_into(A, L):  # pragma: no cover - jitted
     """Lower Cholesky factor of the symmetric ``A`` (n, n) into ``L``; False if not positive definite."""
     n = A.shape[0]
@@ -39,7 +39,7 @@ def cholesky_into(A, L):  # pragma: no cover - jitted
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def all_finite(a):  # pragma: no cover - jitted
     for v in a.flat:
         if not np.isfinite(v):
@@ -47,7 +47,7 @@ def all_finite(a):  # pragma: no cover - jitted
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def symmetrize(P):  # pragma: no cover - jitted
     n = P.shape[0]
     for i in range(n):
@@ -57,7 +57,7 @@ def symmetrize(P):  # pragma: no cover - jitted
             P[j, i] = v
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def robust_cholesky(P, L):  # pragma: no cover - jitted
     """Symmetrize ``P`` in place and factor it into ``L``, repairing ``P`` if it must.
 
@@ -106,7 +106,7 @@ def robust_cholesky(P, L):  # pragma: no cover - jitted
     return 1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def spd_inverse_logdet(S, Sinv, L):  # pragma: no cover - jitted
     """Inverse and log-determinant of the SPD ``S`` (m, m) via Cholesky (repairing ``S`` if needed).
 

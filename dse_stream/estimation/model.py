@@ -259,7 +259,8 @@ def _rates_row(x0, x1, x2, x3, tm, efd, vt, th, prm, paper_form):
                   prm[6], prm[7], prm[8], paper_form)
 
 
-@njit(cache=True)
+# contract/reassoc let LLVM fuse and reorder the RK4 arithmetic; no nnan/ninf, so NaN still propagates.
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "reassoc", "nsz"})
 def propagate_rows(X, U0, U1, prm, rows_per_gen, dt, nsub, paper_form, out):  # pragma: no cover - jitted
     """Compiled RK4 over flattened rows.
 
@@ -300,7 +301,7 @@ def propagate_rows(X, U0, U1, prm, rows_per_gen, dt, nsub, paper_form, out):  # 
         out[m, 3] = d
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def outputs_rows(X, U, prm, rows_per_gen, paper_form, out):  # pragma: no cover - jitted
     """Compiled ``[Pt, Qt]`` of rows ``X`` ``(M, 4)`` into ``out`` ``(M, 2)``; see propagate_rows."""
     for m in range(X.shape[0]):

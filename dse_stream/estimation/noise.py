@@ -15,7 +15,7 @@ Presets (the same distribution on both channels):
 
 ========== ===================================================================================
 paper      zero-mean mixture, weights 0.9 / 0.1, variances 1e-4 / 1e-3 (the paper's)
-bimodal    weights 0.9 / 0.1, means -0.005 / +0.045 (overall mean 0), variances 1e-4 / 1e-3
+bimodal    weights 0.7 / 0.3, means -0.012 / +0.028, variances 5e-5 / 1e-4: two modes, mean 0
 gaussian   N(0, 1.9e-4): the paper mixture's variance in one Gaussian
 laplace    Laplace(0, b) with 2 b^2 = 1.9e-4 (the same variance)
 cauchy     Cauchy(0, 0.01): heavy tails, no variance (the scale of the paper's main component)
@@ -207,7 +207,7 @@ PAPER_VARIANCE = 0.9 * 1e-4 + 0.1 * 1e-3
 
 _PRESETS: dict[str, Any] = {
     "paper": lambda: GaussianMixture([0.9, 0.1], [0.0, 0.0], [1e-4, 1e-3]),
-    "bimodal": lambda: GaussianMixture([0.9, 0.1], [-0.005, 0.045], [1e-4, 1e-3]),
+    "bimodal": lambda: GaussianMixture([0.7, 0.3], [-0.012, 0.028], [5e-5, 1e-4]),
     "gaussian": lambda: GaussianMixture([1.0], [0.0], [PAPER_VARIANCE]),
     "laplace": lambda: Laplace(0.0, math.sqrt(PAPER_VARIANCE / 2.0)),
     "cauchy": lambda: Cauchy(0.0, 0.01),

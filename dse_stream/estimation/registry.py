@@ -33,3 +33,35 @@ def make_filter(name: str, params: ModelLike, x0: Any, P0: Any, Q: Any, R: Any, 
         if "unexpected keyword" in str(exc):
             raise ValueError(f"filter {name!r}: {exc}") from None
         raise
+
+
+def warm_up() -> float:
+    """Compile, or load from numba's cache, every kernel the filters use; returns the seconds it took.
+
+    The first call in a fresh environment compiles (tens of seconds on a small machine); later processes
+    load the cached machine code (well under a second). The daemon calls this before it connects.
+    """
+    import math
+    import time
+
+    import numpy as np
+
+    from .model import WSCC_GENERATORS, Inputs, equilibrium, outputs
+    from .noise import noise_preset
+
+    t0 = time.perf_counter()
+    p = WSCC_GENERATORS[2]
+    x0, tm, efd = equilibrium(1.63, 0.0665, 1.025, math.radians(9.28), p)
+    u = Inputs(tm, efd, 1.025, math.radians(9.28))
+    z = outputs(x0, u.Vt, u.theta, p)
+    P0, Q, R = np.diag([1e-3, 1e-6, 1e-4, 1e-4]), np.eye(4) * 1e-8, np.eye(2) * 1.9e-4
+    paper = noise_preset("paper")
+    filters = [make_filter("ukf", p, x0, P0, Q, R), make_filter("gsukf", p, x0, P0, Q, R, mixture=paper),
+               make_filter("enkf", p, x0, P0, Q, R, members=4),
+               make_filter("enkf", p, x0, P0, Q, R, members=4, perturbation="mixture", noise=paper,
+                           inflation=1.01)]
+    for f in filters:
+        f.step(z, u, 1 / 60)
+        f.step(z, u, 2 / 60)
+        _ = f.cov, f.health
+    return time.perf_counter() - t0

@@ -30,7 +30,7 @@ from .linalg import all_finite, robust_cholesky, spd_inverse_logdet, symmetrize
 _LOG_2PI = math.log(2.0 * math.pi)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def sigma_points(mean, cov, gamma, P0, good, X, status):  # pragma: no cover - jitted
     """Fill ``X`` (G, 2n+1, n) with the sigma points of ``(mean (G, n), cov (G, n, n))``.
 
@@ -62,7 +62,7 @@ def sigma_points(mean, cov, gamma, P0, good, X, status):  # pragma: no cover - j
         status[g] |= st
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def ut_moments(Y, Wm, Wc, Q, qscale, mean, cov, P0, good, status):  # pragma: no cover - jitted
     """Weighted mean and covariance of ``Y`` (G, S, n) plus ``qscale * Q`` into ``mean``, ``cov``."""
     G, S, n = Y.shape
@@ -88,7 +88,7 @@ def ut_moments(Y, Wm, Wc, Q, qscale, mean, cov, P0, good, status):  # pragma: no
             status[g] |= RESET
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def ut_update(X, Zs, mean, cov, Z, Rk, muk, logw, Wm, Wc, gate, threshold, nis, good,
               status):  # pragma: no cover - jitted
     """Measurement update of each generator against a ``K``-component Gaussian-mixture noise.

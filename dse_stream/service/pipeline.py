@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from dse_stream.estimation.model import N_STATES, STATE_NAMES, equilibrium, wrap_angle
+from dse_stream.estimation.model import N_STATES, MachineParams, equilibrium, wrap_angle
 from dse_stream.service.config import Binding, BoundGenerator, FilterSpec, NoiseSpec, ServiceConfig, bind
 
 # ------------------------------------------------------------------------------- adapters to the core
@@ -52,28 +52,91 @@ def build_noise(spec: NoiseSpec) -> Any | None:
 
 
 class NoiseSource:
-    """Seeded noise for one generator's ``[Pt, Qt]``; ``None`` model means no noise."""
+    """Seeded noise for one generator's ``[Pt, Qt]``; a ``None`` model adds nothing."""
 
     def __init__(self, model: Any | None, seed: int) -> None:
         self.model = model
         self.rng = np.random.default_rng(seed)
 
     def apply(self, pq: np.ndarray) -> tuple[np.ndarray, bool]:
-        """Returns ``(noisy [Pt, Qt], lost)``; ``lost`` is the model's simulated packet loss."""
+        """Returns ``(noisy [Pt, Qt], lost)``; ``lost`` is the model's simulated packet loss (then NaN)."""
         if self.model is None:
             return pq, False
-        from dse_stream.estimation import noise
+        out = self.model.apply(pq, self.rng)
+        return out, bool(np.isnan(out).any())
 
-        return noise.apply_noise(self.model, pq, self.rng)
+
+PAPER_R = np.diag([1.9e-4, 1.9e-4])
+"""R when the stream is used as it is (``noise = "none"``): the paper's mixture variance 0.9e-4 + 0.1e-3."""
+QFRAC = 0.01
+P0_FLOOR = np.array([1e-6, (0.005 / 60.0) ** 2, 1e-6, 1e-6])
 
 
-def build_filter(spec: FilterSpec, bound: BoundGenerator, x0: np.ndarray, u0: np.ndarray, seed: int) -> Any:
-    """A filter of the estimation core for one generator, started at ``x0`` ``(4,)``."""
-    from dse_stream.estimation import filters
+def default_covariances(p: MachineParams, period: float, R: np.ndarray, x_of_pq) -> tuple[np.ndarray, ...]:
+    """``(P0, Q)`` by the rule of the reproduction (pmu_emulator/experiment/setup.py, documented there):
+    Q from 1 % of 1 pu of unmodelled torque, field and q-axis disturbance per frame; P0 the first frame's
+    noise mapped through the equilibrium (``J R J^T``) plus a floor. ``x_of_pq(P, Q)`` -> x0 ``(4,)``.
+    """
+    s_w2 = (QFRAC * period / (2.0 * p.H)) ** 2
+    Q = np.zeros((4, 4))
+    Q[0, 0] = p.omega0**2 * s_w2 * period**2 / 3.0
+    Q[0, 1] = Q[1, 0] = p.omega0 * s_w2 * period / 2.0
+    Q[1, 1] = s_w2
+    Q[2, 2] = (QFRAC * period / p.Td01) ** 2
+    Q[3, 3] = (QFRAC * period / p.Tq01) ** 2
+    J = np.empty((4, 2))
+    h = 1e-6
+    for j in range(2):
+        dz = np.zeros(2)
+        dz[j] = h
+        J[:, j] = (x_of_pq(*dz) - x_of_pq(*(-dz))) / (2 * h)
+    P0 = J @ R @ J.T + np.diag(P0_FLOOR)
+    return 0.5 * (P0 + P0.T), Q
 
-    settings = dict(spec.settings)
-    settings.setdefault("seed", seed)
-    return filters.make_filter(spec.kind, bound.spec.machine, x0, paper_form=bound.spec.paper_form, **settings)
+
+def build_filter(spec: FilterSpec, bound: BoundGenerator, x0: np.ndarray, P0: np.ndarray, Q: np.ndarray,
+                 R: np.ndarray, noise_model: Any | None, period: float, seed: int) -> Any:
+    """A filter of the estimation core for one generator, started at ``x0`` ``(4,)``.
+
+    The filter table's ``q``, ``r``, ``p0`` (diagonals) replace the defaults; ``ensemble`` is the EnKF's
+    member count; the Gaussian-sum UKF gets the configured noise mixture (or one Gaussian of R).
+    """
+    from dse_stream.estimation.noise import GaussianMixture, MeasurementNoise
+    from dse_stream.estimation.registry import make_filter
+
+    st = dict(spec.settings)
+    if "q" in st:
+        Q = np.diag(st.pop("q"))
+    if "r" in st:
+        R = np.diag(st.pop("r"))
+    if "p0" in st:
+        P0 = np.diag(st.pop("p0"))
+    opts: dict[str, Any] = {"paper_form": bool(st.pop("paper_form", bound.spec.paper_form)),
+                            "dt_nominal": period}
+    for key in ("alpha", "beta", "kappa"):
+        if key in st:
+            opts[key] = st.pop(key)
+    if spec.kind == "enkf":
+        opts["members"] = int(st.pop("ensemble", 100))
+        opts["seed"] = int(st.pop("seed", seed))
+        opts["inflation"] = float(st.pop("inflation", 1.0))
+    elif spec.kind == "gsukf":
+        if noise_model is not None and noise_model.is_mixture and "r" not in spec.settings:
+            opts["mixture"] = MeasurementNoise(noise_model.channels)
+        else:
+            opts["mixture"] = MeasurementNoise(tuple(GaussianMixture([1.0], [0.0], [R[i, i]]) for i in range(2)))
+        R = None
+    st.pop("seed", None)
+    st.pop("inflation", None)
+    return make_filter(spec.kind, bound.spec.machine, x0, P0, Q, R, **opts)
+
+
+def interpolate_inputs(u0: np.ndarray, u1: np.ndarray, f: float) -> np.ndarray:
+    """Inputs ``[Tm, Efd, Vt, theta]`` a fraction ``f`` of the way from ``u0`` to ``u1`` (theta on the
+    shorter arc)."""
+    out = u0 + f * (u1 - u0)
+    out[3] = u0[3] + f * float(wrap_angle(u1[3] - u0[3]))
+    return out
 
 
 # ------------------------------------------------------------------------------- records
@@ -340,10 +403,12 @@ class Pipeline:
         u_new = m.inputs if m.valid else tr.last_u
         do_update = m.valid and not lost
         estimates = []
+        u_old = tr.last_u
         for name, flt in tr.filters.items():
             try:
-                for _ in range(steps):
-                    flt.predict(u_new, dt_step)
+                for k in range(steps):
+                    flt.predict(interpolate_inputs(u_old, u_new, k / steps), dt_step,
+                                u_end=interpolate_inputs(u_old, u_new, (k + 1) / steps))
                 nis = math.nan
                 if do_update:
                     flt.update(z, u_new)
@@ -374,10 +439,22 @@ class Pipeline:
         qt = float(np.mean([m.qt for m in ms]))
         vt = float(np.mean([m.vt for m in ms]))
         theta = float(np.angle(np.mean([np.exp(1j * m.theta) for m in ms])))
-        x0, _, _ = equilibrium(pt, qt, vt, theta, tr.bound.spec.machine)
+        machine = tr.bound.spec.machine
+
+        def x_of(dp: float, dq: float) -> np.ndarray:
+            return equilibrium(pt + dp, qt + dq, vt, theta, machine)[0]
+
+        x0 = x_of(0.0, 0.0)
+        model = self._noise_model
+        R = np.diag(np.diag(model.covariance)) if model is not None else PAPER_R
+        if not np.isfinite(R).all() or (np.diag(R) <= 0).any():  # e.g. Cauchy: no variance
+            R = PAPER_R
+        # The init average of n frames has 1/n of one frame's noise.
+        P0, Q = default_covariances(machine, self.period_s, R / len(ms), x_of)
         last = ms[-1]
         u0 = last.inputs
-        tr.filters = {spec.name: build_filter(spec, tr.bound, x0, u0, tr.filter_seed + k)
+        tr.filters = {spec.name: build_filter(spec, tr.bound, x0, P0, Q, R, model, self.period_s,
+                                              tr.filter_seed + k)
                       for k, spec in enumerate(tr.bound.spec.filters)}
         tr.last_t = last.t
         tr.last_u = u0

@@ -14,8 +14,13 @@ the processing time. Records are batched in the worker and sent with ``send_colu
 from __future__ import annotations
 
 import logging
+import shutil
+import subprocess
+import sys
+import time
 from collections import defaultdict
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -66,12 +71,11 @@ def blueprint(generators: tuple[str, ...], filters: tuple[str, ...]) -> Any:
 class RerunSink:
     """A :class:`~dse_stream.service.sinks.Sink` that logs to a Rerun recording.
 
-    ``rrd``: a file path; ``grpc``: a viewer's gRPC URL; ``web_port``: serve gRPC and the web viewer on this
-    machine (Rerun binds its own sockets; see docs/operations.md). Any combination may be given.
+    ``rrd``: write a file; ``grpc``: stream to a viewer's gRPC URL (e.g. the one :class:`WebViewer` serves).
+    Both may be given.
     """
 
-    def __init__(self, rrd: str = "", grpc: str = "", web_port: int | None = None,
-                 application_id: str = "dse-stream") -> None:
+    def __init__(self, rrd: str = "", grpc: str = "", application_id: str = "dse-stream") -> None:
         import rerun as rr
 
         self.rr = rr
@@ -81,17 +85,7 @@ class RerunSink:
             sinks.append(rr.FileSink(rrd))
         if grpc:
             sinks.append(rr.GrpcSink(grpc))
-        self.web_url = ""
-        if web_port is not None:
-            url = self.rec.serve_grpc()
-            rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=url)
-            self.web_url = f"http://127.0.0.1:{web_port}/?url={url}"
-        if sinks:
-            if web_port is not None:
-                log.warning("rerun: the web viewer replaces the other rerun sinks in this version; "
-                            "only the web viewer is fed")
-            else:
-                self.rec.set_sinks(*sinks)
+        self.rec.set_sinks(*sinks)
         self.deadline_s = 1.0 / 60.0
         self.samples: dict[str, int] = defaultdict(int)
 
@@ -142,3 +136,43 @@ class RerunSink:
     def close(self) -> None:
         self.rec.flush()
         self.rec.disconnect()
+
+
+class WebViewer:
+    """The Rerun web viewer and its gRPC server, served on ``host`` (loopback by default).
+
+    Runs the ``rerun`` command of this environment as a child process, because the SDK's own web server
+    binds every interface; ``rerun --serve-web --bind`` binds only the given address.
+    """
+
+    def __init__(self, host: str = "127.0.0.1", web_port: int = 9090, grpc_port: int = 9876) -> None:
+        exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+        self.grpc_url = f"rerun+http://{host}:{grpc_port}/proxy"
+        self.web_url = f"http://{host}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{host}%3A{grpc_port}%2Fproxy"
+        self.proc = subprocess.Popen(
+            [exe, "--serve-web", "--bind", host, "--web-viewer-port", str(web_port), "--port", str(grpc_port)],
+            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )
+
+    def wait_ready(self, timeout: float = 10.0) -> bool:
+        """True once the gRPC port accepts connections (False if the process died or time ran out)."""
+        import socket
+
+        host, port = self.grpc_url.split("//")[1].split("/")[0].rsplit(":", 1)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and self.proc.poll() is None:
+            try:
+                with socket.create_connection((host, int(port)), timeout=0.2):
+                    return True
+            except OSError:
+                time.sleep(0.1)
+        return False
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)

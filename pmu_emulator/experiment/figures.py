@@ -15,8 +15,12 @@ from pmu_emulator.experiment.setup import FILTER_LABELS  # noqa: E402
 from pmu_emulator.experiment.stats import chi2_mean_bounds  # noqa: E402
 
 COLORS = {"ukf": "tab:red", "enkf": "tab:blue", "gsukf": "tab:green"}
-STATE_TEX = {"delta": r"$\delta$ (rad)", "omega": r"$\Delta\omega$ (pu)", "eq1": r"$e'_q$ (pu)",
-             "ed1": r"$e'_d$ (pu)"}
+STATE_TEX = {
+    "delta": r"$\delta$ (rad)",
+    "omega": r"$\Delta\omega$ (pu)",
+    "eq1": r"$e'_q$ (pu)",
+    "ed1": r"$e'_d$ (pu)",
+}
 
 
 def _event(ax, t_event: float) -> None:
@@ -29,14 +33,23 @@ def _states_figure(result, name: str, path: Path) -> Path:
     fig, axes = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
     for ax, j in zip(axes, (0, 2), strict=True):
         ax.plot(truth.t, truth.x[:, j], color="k", lw=1.2, label="truth")
-        ax.plot(truth.t, run.estimate[:, j], color=COLORS[name], lw=0.9, ls="--",
-                label=f"{FILTER_LABELS[name]} estimate")
+        ax.plot(
+            truth.t,
+            run.estimate[:, j],
+            color=COLORS[name],
+            lw=0.9,
+            ls="--",
+            label=f"{FILTER_LABELS[name]} estimate",
+        )
         ax.set_ylabel(STATE_TEX[STATE_NAMES[j]])
         _event(ax, truth.event_time)
         ax.grid(alpha=0.3)
         ax.legend(loc="best", fontsize=8)
-    axes[0].set_title(f"{FILTER_LABELS[name]}: $x_1 = \\delta$ and $x_3 = e'_q$ of gen {truth.generator} "
-                      f"(run 0, paper mixture noise)", fontsize=10)
+    axes[0].set_title(
+        f"{FILTER_LABELS[name]}: $x_1 = \\delta$ and $x_3 = e'_q$ of gen {truth.generator} "
+        f"(run 0, paper mixture noise)",
+        fontsize=10,
+    )
     axes[-1].set_xlabel("time (s)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -49,8 +62,9 @@ def _sq_error_figure(result, name: str, path: Path) -> Path:
     run = result.main.runs[name][0]
     mean_sq = np.mean([r.sq_error[:, 2] for r in result.main.runs[name]], axis=0)
     fig, ax = plt.subplots(figsize=(7, 3.6))
-    ax.semilogy(truth.t, np.maximum(run.sq_error[:, 2], 1e-16), color=COLORS[name], lw=0.6, alpha=0.7,
-                label="run 0")
+    ax.semilogy(
+        truth.t, np.maximum(run.sq_error[:, 2], 1e-16), color=COLORS[name], lw=0.6, alpha=0.7, label="run 0"
+    )
     ax.semilogy(truth.t, mean_sq, color="k", lw=1.0, label=f"mean over {len(result.main.runs[name])} runs")
     _event(ax, truth.event_time)
     ax.set_xlabel("time (s)")
@@ -69,14 +83,21 @@ def _mse_time_figure(result, path: Path) -> Path:
     fig, axes = plt.subplots(4, 1, figsize=(7, 8), sharex=True)
     for j, ax in enumerate(axes):
         for name, runs in result.main.runs.items():
-            ax.semilogy(truth.t, np.mean([r.sq_error[:, j] for r in runs], axis=0), color=COLORS[name], lw=0.8,
-                        label=FILTER_LABELS[name])
+            ax.semilogy(
+                truth.t,
+                np.mean([r.sq_error[:, j] for r in runs], axis=0),
+                color=COLORS[name],
+                lw=0.8,
+                label=FILTER_LABELS[name],
+            )
         ax.set_ylabel(STATE_TEX[STATE_NAMES[j]].replace("(", "MSE (").replace(")", "$^2$)"), fontsize=8)
         _event(ax, truth.event_time)
         ax.grid(alpha=0.3, which="both")
     axes[0].legend(fontsize=8, ncol=3)
-    axes[0].set_title(f"Squared error averaged over {len(next(iter(result.main.runs.values())))} runs, per frame",
-                      fontsize=10)
+    axes[0].set_title(
+        f"Squared error averaged over {len(next(iter(result.main.runs.values())))} runs, per frame",
+        fontsize=10,
+    )
     axes[-1].set_xlabel("time (s)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -91,8 +112,13 @@ def _consistency_figure(result, path: Path) -> Path:
     for ax, key, dof in ((axes[0], "nees", 4), (axes[1], "nis", 2)):
         for name, runs in result.main.runs.items():
             a = np.array([getattr(r, key) for r in runs])
-            ax.semilogy(truth.t[1:], np.nanmean(a[:, 1:], axis=0), color=COLORS[name], lw=0.7,
-                        label=FILTER_LABELS[name])
+            ax.semilogy(
+                truth.t[1:],
+                np.nanmean(a[:, 1:], axis=0),
+                color=COLORS[name],
+                lw=0.7,
+                label=FILTER_LABELS[name],
+            )
         lo, hi = chi2_mean_bounds(dof, n_runs)
         ax.axhspan(lo, hi, color="0.85", zorder=0, label="95 % bounds")
         ax.axhline(dof, color="0.4", lw=0.8)

@@ -69,20 +69,31 @@ def run_seeds(seed: int, runs: int) -> list[tuple[np.random.SeedSequence, np.ran
     return [tuple(child.spawn(2)) for child in root.spawn(runs)]
 
 
-def run_cell(truth: Truth, noise_name: str, settings: setup.FilterSettings, seeds, windows: Windows,
-             label: str, keep_first: bool = False, tick=None) -> CellResult:
+def run_cell(
+    truth: Truth,
+    noise_name: str,
+    settings: setup.FilterSettings,
+    seeds,
+    windows: Windows,
+    label: str,
+    keep_first: bool = False,
+    tick=None,
+) -> CellResult:
     """All Monte Carlo runs of one configuration; every filter of a run sees the same noisy frames."""
     noise = noise_preset(noise_name)
     R = setup.measurement_covariance(noise) * settings.r_scale
     Q = setup.process_covariance(truth.machine, 1.0 / truth.frame_rate, settings.q_scale)
-    cell = CellResult(label=label, settings=settings, noise=noise_name,
-                      runs={name: [] for name in settings.filters})
+    cell = CellResult(
+        label=label, settings=settings, noise=noise_name, runs={name: [] for name in settings.filters}
+    )
     for r, (noise_seed, filter_seed) in enumerate(seeds):
         z = truth.z + noise.sample(truth.frames, np.random.default_rng(noise_seed))
         x0, P0 = setup.initial_state(z[0], truth.vt[0], truth.theta[0], truth.machine, R)
         filters = setup.make_filters(truth.machine, x0, P0, Q, R, noise, settings, filter_seed)
         for name, flt in filters.items():
-            cell.runs[name].append(run_filter(flt, truth, z, windows, keep_trajectory=keep_first and r == 0))
+            cell.runs.setdefault(name, []).append(
+                run_filter(flt, truth, z, windows, keep_trajectory=keep_first and r == 0)
+            )
         if tick is not None:
             tick()
     return cell
@@ -91,16 +102,26 @@ def run_cell(truth: Truth, noise_name: str, settings: setup.FilterSettings, seed
 def sensitivity_plan(runs: int) -> list[tuple[str, str, str, setup.FilterSettings]]:
     """``(group, label, noise preset, settings)`` of every sensitivity cell."""
     base = setup.FilterSettings()
-    plan = [("members", f"N = {n}", "paper", replace(base, members=n, filters=("enkf",))) for n in MEMBER_SIZES]
+    plan = [
+        ("members", f"N = {n}", "paper", replace(base, members=n, filters=("enkf",))) for n in MEMBER_SIZES
+    ]
     plan += [("r_scale", f"R x {s:g}", "paper", replace(base, r_scale=s)) for s in R_SCALES]
     plan += [("q_scale", f"Q x {s:g}", "paper", replace(base, q_scale=s)) for s in Q_SCALES]
     plan += [("noise", name, name, base) for name in OTHER_PRESETS]
-    plan += [("perturbation", "EnKF, mixture perturbations", "paper",
-              replace(base, perturbation="mixture", filters=("enkf",)))]
+    plan += [
+        (
+            "perturbation",
+            "EnKF, mixture perturbations",
+            "paper",
+            replace(base, perturbation="mixture", filters=("enkf",)),
+        )
+    ]
     return plan
 
 
-def run_experiment(config: ExperimentConfig, out_dir: Path, docs_path: Path | None = None) -> ExperimentResult:
+def run_experiment(
+    config: ExperimentConfig, out_dir: Path, docs_path: Path | None = None
+) -> ExperimentResult:
     """Run everything and write ``out_dir/results.json``, ``out_dir/report.md`` and the figures."""
     from pmu_emulator.experiment import figures, report
 
@@ -123,8 +144,16 @@ def run_experiment(config: ExperimentConfig, out_dir: Path, docs_path: Path | No
 
     t0 = time.perf_counter()
     bar.set_description("main runs")
-    main = run_cell(truth, config.noise, base, run_seeds(config.seed, config.runs), windows, "main",
-                    keep_first=True, tick=lambda: bar.update(1))
+    main = run_cell(
+        truth,
+        config.noise,
+        base,
+        run_seeds(config.seed, config.runs),
+        windows,
+        "main",
+        keep_first=True,
+        tick=lambda: bar.update(1),
+    )
     phases["main Monte Carlo runs"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -133,15 +162,24 @@ def run_experiment(config: ExperimentConfig, out_dir: Path, docs_path: Path | No
     for group, label, preset, settings in plan:
         bar.set_description(f"sensitivity: {label}")
         sens.setdefault(group, []).append(
-            run_cell(truth, preset, settings, seeds, windows, label, tick=lambda: bar.update(1)))
+            run_cell(truth, preset, settings, seeds, windows, label, tick=lambda: bar.update(1))
+        )
     if plan:
         phases["sensitivity runs"] = time.perf_counter() - t0
     bar.close()
 
     result = ExperimentResult(
-        config=config, truth=truth, windows=windows, main=main, sensitivity=sens, noise_model=noise,
-        R=setup.measurement_covariance(noise), Q=setup.process_covariance(truth.machine, 1.0 / truth.frame_rate),
-        out_dir=Path(out_dir), environment=_environment())
+        config=config,
+        truth=truth,
+        windows=windows,
+        main=main,
+        sensitivity=sens,
+        noise_model=noise,
+        R=setup.measurement_covariance(noise),
+        Q=setup.process_covariance(truth.machine, 1.0 / truth.frame_rate),
+        out_dir=Path(out_dir),
+        environment=_environment(),
+    )
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -162,19 +200,36 @@ def _warm_up(truth: Truth, noise: MeasurementNoise) -> None:
     from dse_stream.estimation.model import warm_up
 
     warm_up()
-    short = replace(truth, t=truth.t[:3], vt=truth.vt[:3], theta=truth.theta[:3], p=truth.p[:3], q=truth.q[:3],
-                    tm=truth.tm[:3], efd=truth.efd[:3], x=truth.x[:3])
-    run_cell(short, "paper", replace(setup.FilterSettings(), members=10), run_seeds(0, 1), Windows(1.0),
-             "warm-up")
+    short = replace(
+        truth,
+        t=truth.t[:3],
+        vt=truth.vt[:3],
+        theta=truth.theta[:3],
+        p=truth.p[:3],
+        q=truth.q[:3],
+        tm=truth.tm[:3],
+        efd=truth.efd[:3],
+        x=truth.x[:3],
+    )
+    run_cell(
+        short, "paper", replace(setup.FilterSettings(), members=10), run_seeds(0, 1), Windows(1.0), "warm-up"
+    )
 
 
 def _environment() -> dict:
     import numba
     import scipy
 
-    return {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
-            "numba": numba.__version__, "machine": platform.machine(), "processor": platform.processor(),
-            "cpus": _cpu_count(), "platform": platform.platform()}
+    return {
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "numba": numba.__version__,
+        "machine": platform.machine(),
+        "processor": platform.processor(),
+        "cpus": _cpu_count(),
+        "platform": platform.platform(),
+    }
 
 
 def _cpu_count() -> int:

@@ -25,8 +25,12 @@ from pmu_emulator.experiment.stats import (
 
 # The paper's Table I (MSE of x1..x4 = delta, domega, e'q, e'd).
 PAPER_TABLE_I = {"ukf": [5.11e-5, 4.95e-5, 5.76e-5, 5.2e-5], "enkf": [1.02e-5, 1.68e-5, 1.87e-5, 1.13e-5]}
-STATE_LABELS = {"delta": "x1 = delta (rad^2)", "omega": "x2 = domega (pu^2)", "eq1": "x3 = e'q (pu^2)",
-                "ed1": "x4 = e'd (pu^2)"}
+STATE_LABELS = {
+    "delta": "x1 = delta (rad^2)",
+    "omega": "x2 = domega (pu^2)",
+    "eq1": "x3 = e'q (pu^2)",
+    "ed1": "x4 = e'd (pu^2)",
+}
 WINDOWS = ("all", "before", "during", "after")
 ALPHA = 0.05
 
@@ -41,8 +45,15 @@ def _mse_block(runs: list, window: str, seed: int) -> dict:
             continue
         t = mean_ci(col)
         b = bootstrap_mean_ci(col, seed=seed + j)
-        out[s] = {"mean": t.estimate, "ci_low": t.low, "ci_high": t.high, "bootstrap_low": b.low,
-                  "bootstrap_high": b.high, "median": float(np.median(col)), "n": t.n}
+        out[s] = {
+            "mean": t.estimate,
+            "ci_low": t.low,
+            "ci_high": t.high,
+            "bootstrap_low": b.low,
+            "bootstrap_high": b.high,
+            "median": float(np.median(col)),
+            "n": t.n,
+        }
     return out
 
 
@@ -74,15 +85,22 @@ def _consistency(runs: list, n_dof: int) -> dict:
     out = {}
     for key, arr, dof in (("nees", nees, n_dof), ("nis", nis, 2)):
         finite = np.isfinite(arr)
-        per_frame = np.array([arr[finite[:, k], k].mean() if finite[:, k].any() else np.nan
-                              for k in range(arr.shape[1])])
+        per_frame = np.array(
+            [arr[finite[:, k], k].mean() if finite[:, k].any() else np.nan for k in range(arr.shape[1])]
+        )
         lo, hi = chi2_mean_bounds(dof, n_runs)
         glo, ghi = chi2_mean_bounds(dof, int(finite.sum()))
         inside = (per_frame >= lo) & (per_frame <= hi)
-        out[key] = {"dof": dof, "average": float(arr[finite].mean()), "average_bounds": [glo, ghi],
-                    "per_frame_bounds": [lo, hi], "frames_inside": float(inside[np.isfinite(per_frame)].mean()),
-                    "frames_above": float((per_frame > hi).mean()), "frames_below": float((per_frame < lo).mean()),
-                    "median": float(np.median(arr[finite]))}
+        out[key] = {
+            "dof": dof,
+            "average": float(arr[finite].mean()),
+            "average_bounds": [glo, ghi],
+            "per_frame_bounds": [lo, hi],
+            "frames_inside": float(inside[np.isfinite(per_frame)].mean()),
+            "frames_above": float((per_frame > hi).mean()),
+            "frames_below": float((per_frame < lo).mean()),
+            "median": float(np.median(arr[finite])),
+        }
     return out
 
 
@@ -94,9 +112,15 @@ def _timing(runs: list) -> dict:
 
 def _cell_summary(cell, seed: int) -> dict:
     return {
-        "label": cell.label, "noise": cell.noise, "n_runs": len(next(iter(cell.runs.values()))),
-        "settings": {"r_scale": cell.settings.r_scale, "q_scale": cell.settings.q_scale,
-                     "members": cell.settings.members, "perturbation": cell.settings.perturbation},
+        "label": cell.label,
+        "noise": cell.noise,
+        "n_runs": len(next(iter(cell.runs.values()))),
+        "settings": {
+            "r_scale": cell.settings.r_scale,
+            "q_scale": cell.settings.q_scale,
+            "members": cell.settings.members,
+            "perturbation": cell.settings.perturbation,
+        },
         "mse": {f: _mse_block(rs, "all", seed) for f, rs in cell.runs.items()},
         "divergences": {f: int(sum(r.diverged for r in rs)) for f, rs in cell.runs.items()},
         "anees": {f: _consistency(rs, 4)["nees"]["average"] for f, rs in cell.runs.items()},
@@ -111,33 +135,54 @@ def summarise(result) -> dict:
     seed = cfg.seed
     truth = result.truth
     n_runs = cfg.runs
-    health = {f: {k: int(sum(r.counts.get(k, 0) for r in rs)) for k in rs[0].counts} for f, rs in main.runs.items()}
+    health = {
+        f: {k: int(sum(r.counts.get(k, 0) for r in rs)) for k in rs[0].counts} for f, rs in main.runs.items()
+    }
     return {
-        "title": "Reproduction of Sarfi et al., decentralized DSE with bimodal Gaussian-mixture noise (Table I)",
+        "title": ("Reproduction of Sarfi et al., decentralized DSE with bimodal Gaussian-mixture noise "
+                  "(Table I)"),
         "invocation": cfg.invocation,
         "generated_utc": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
-        "config": {"runs": cfg.runs, "seed": cfg.seed, "duration_s": cfg.duration, "noise": cfg.noise,
-                   "sensitivity": cfg.sensitivity, "sensitivity_runs": cfg.sensitivity_runs if cfg.sensitivity
-                   else 0},
+        "config": {
+            "runs": cfg.runs,
+            "seed": cfg.seed,
+            "duration_s": cfg.duration,
+            "noise": cfg.noise,
+            "sensitivity": cfg.sensitivity,
+            "sensitivity_runs": cfg.sensitivity_runs if cfg.sensitivity else 0,
+        },
         "environment": result.environment,
         "wall_time_s": result.wall_time,
         "phase_times_s": result.phase_times,
-        "truth": {"generator": truth.generator, "frames": truth.frames, "frame_rate": truth.frame_rate,
-                  "event": truth.event, "event_time_s": truth.event_time,
-                  "machine": {k: getattr(truth.machine, k) for k in
-                              ("H", "D", "xd", "xd1", "xq", "xq1", "Td01", "Tq01", "f0")},
-                  "initial_state": truth.x[0].tolist(), "final_state": truth.x[-1].tolist()},
+        "truth": {
+            "generator": truth.generator,
+            "frames": truth.frames,
+            "frame_rate": truth.frame_rate,
+            "event": truth.event,
+            "event_time_s": truth.event_time,
+            "machine": {
+                k: getattr(truth.machine, k)
+                for k in ("H", "D", "xd", "xd1", "xq", "xq1", "Td01", "Tq01", "f0")
+            },
+            "initial_state": truth.x[0].tolist(),
+            "final_state": truth.x[-1].tolist(),
+        },
         "setup": {
             "rule": setup.__doc__.strip(),
-            "R": result.R.tolist(), "Q_per_frame": result.Q.tolist(),
+            "R": result.R.tolist(),
+            "Q_per_frame": result.Q.tolist(),
             "noise_model": repr(result.noise_model),
             "windows": result.windows.describe(),
-            "divergence_rule": (f"non-finite estimate, or after t = {run_mod.BURN_IN:g} s |delta error| > "
-                                f"{run_mod.DIVERGENCE_DELTA:g} rad or |e'q error| > {run_mod.DIVERGENCE_EQ1:g} pu"),
+            "divergence_rule": (
+                f"non-finite estimate, or after t = {run_mod.BURN_IN:g} s |delta error| > "
+                f"{run_mod.DIVERGENCE_DELTA:g} rad or |e'q error| > {run_mod.DIVERGENCE_EQ1:g} pu"
+            ),
             "filters": {f: setup.FILTER_LABELS[f] for f in main.runs},
-            "paired_test": ("paired t test on the per-run MSE differences (same noise in each run), two-sided, "
-                            "95 % t interval; Holm-adjusted over the 12 (pair, state) tests of a window; also a "
-                            "percentile-bootstrap interval and the Wilcoxon signed-rank p-value"),
+            "paired_test": (
+                "paired t test on the per-run MSE differences (same noise in each run), two-sided, "
+                "95 % t interval; Holm-adjusted over the 12 (pair, state) tests of a window; also a "
+                "percentile-bootstrap interval and the Wilcoxon signed-rank p-value"
+            ),
             "ci": "Student-t 95 % interval of the mean over runs; percentile bootstrap (10000) alongside",
         },
         "state_names": list(STATE_NAMES),
@@ -145,10 +190,14 @@ def summarise(result) -> dict:
         "mse": {w: {f: _mse_block(rs, w, seed) for f, rs in main.runs.items()} for w in WINDOWS},
         "paired": {w: _paired_block(main.runs, w, seed) for w in WINDOWS},
         "consistency": {f: _consistency(rs, 4) for f, rs in main.runs.items()},
-        "divergences": {f: {"runs": int(sum(r.diverged for r in rs)), "of": n_runs} for f, rs in main.runs.items()},
+        "divergences": {
+            f: {"runs": int(sum(r.diverged for r in rs)), "of": n_runs} for f, rs in main.runs.items()
+        },
         "health_counts": health,
         "timing": {f: _timing(rs) for f, rs in main.runs.items()},
-        "sensitivity": {g: [_cell_summary(c, seed) for c in cells] for g, cells in result.sensitivity.items()},
+        "sensitivity": {
+            g: [_cell_summary(c, seed) for c in cells] for g, cells in result.sensitivity.items()
+        },
         "figures": [p.name for p in result.figures],
     }
 
@@ -191,12 +240,17 @@ def markdown(summary: dict, figure_dir: str = ".", figure_prefix: str = "") -> s
     states = s["state_names"]
     cfg = s["config"]
     add(f"# {s['title']}\n")
-    add(f"Generated by `{s['invocation']}` on {s['generated_utc']} (do not edit by hand: rerun the command).\n")
-    add(f"{cfg['runs']} Monte Carlo runs, master seed {cfg['seed']}, {cfg['duration_s']:g} s per run, noise "
+    add(
+        f"Generated by `{s['invocation']}` on {s['generated_utc']}\n"
+        "(do not edit by hand: rerun the command).\n"
+    )
+    add(
+        f"{cfg['runs']} Monte Carlo runs, master seed {cfg['seed']}, {cfg['duration_s']:g} s per run, noise "
         f"preset `{cfg['noise']}`; {s['truth']['event']}; generator {s['truth']['generator']}'s PMU at "
         f"{s['truth']['frame_rate']:g} frames/s ({s['truth']['frames']} frames). Whole experiment: "
         f"{s['wall_time_s']:.1f} s wall time on {s['environment']['cpus']} CPU(s) "
-        f"({', '.join(f'{k} {v:.1f} s' for k, v in s['phase_times_s'].items())}).\n")
+        f"({', '.join(f'{k} {v:.1f} s' for k, v in s['phase_times_s'].items())}).\n"
+    )
 
     add("## Headline: per-state MSE over the whole run, 95 % CI across runs, next to the paper's Table I\n")
     add("| filter | " + " | ".join(STATE_LABELS[x] for x in states) + " |")
@@ -205,14 +259,18 @@ def markdown(summary: dict, figure_dir: str = ".", figure_prefix: str = "") -> s
         add(f"| {label[f]} (this run) | " + " | ".join(_ci(s["mse"]["all"][f][x]) for x in states) + " |")
     for f, vals in s["paper_table_I"].items():
         add(f"| {label.get(f, f)} (paper, Table I) | " + " | ".join(_e(v) for v in vals) + " |")
-    add("\nMSE is the mean over frames of the squared estimation error (delta error wrapped to [-pi, pi)), "
+    add(
+        "\nMSE is the mean over frames of the squared estimation error (delta error wrapped to [-pi, pi)), "
         "then the mean over runs; the interval is the Student-t 95 % interval of that mean (bootstrap "
         "intervals in results.json agree). The paper's numbers come from one RTDS run each and are printed "
-        "without units or intervals.\n")
+        "without units or intervals.\n"
+    )
 
     add("## Paired differences (same noise in each run)\n")
-    add(s["setup"]["paired_test"] + ". Difference = MSE(first) - MSE(second); relative = difference / "
-        "MSE(second).\n")
+    add(
+        s["setup"]["paired_test"] + ". Difference = MSE(first) - MSE(second); relative = difference / "
+        "MSE(second).\n"
+    )
     add("| pair | state | mean difference [95 % CI] | relative | p (t) | p (Holm) | significant |")
     add("|---|---|---|---|---|---|---|")
     for pair, per in s["paired"]["all"].items():
@@ -222,13 +280,20 @@ def markdown(summary: dict, figure_dir: str = ".", figure_prefix: str = "") -> s
             if d is None:
                 add(f"| {label[a]} - {label[b]} | {x} | n/a | | | | |")
                 continue
-            add(f"| {label[a]} - {label[b]} | {x} | {_e(d['mean_diff'])} [{_e(d['ci_low'])}, {_e(d['ci_high'])}] "
+            add(
+                f"| {label[a]} - {label[b]} | {x} | {_e(d['mean_diff'])} "
+                f"[{_e(d['ci_low'])}, {_e(d['ci_high'])}] "
                 f"| {d['relative']:+.1%} | {d['p_value']:.2g} | {d['p_holm']:.2g} | "
-                f"{'yes' if d['significant'] else 'no'} |")
+                f"{'yes' if d['significant'] else 'no'} |"
+            )
     add("")
 
     add("## Before, during and after the event\n")
-    add("Windows: " + "; ".join(f"**{k}** {v}" for k, v in s["setup"]["windows"].items() if k != "all") + ".\n")
+    add(
+        "Windows: "
+        + "; ".join(f"**{k}** {v}" for k, v in s["setup"]["windows"].items() if k != "all")
+        + ".\n"
+    )
     add("| window | filter | " + " | ".join(states) + " |")
     add("|---|---|" + "---|" * len(states))
     for w in ("before", "during", "after"):
@@ -239,37 +304,59 @@ def markdown(summary: dict, figure_dir: str = ".", figure_prefix: str = "") -> s
         parts = []
         for pair, per in s["paired"][w].items():
             a, b = pair.split("-")
-            sig = [f"{x} ({'+' if per[x]['mean_diff'] > 0 else '-'})" for x in states
-                   if per[x] is not None and per[x]["significant"]]
+            sig = [
+                f"{x} ({'+' if per[x]['mean_diff'] > 0 else '-'})"
+                for x in states
+                if per[x] is not None and per[x]["significant"]
+            ]
             parts.append(f"{label[a]} - {label[b]}: {', '.join(sig) if sig else 'none'}")
         add(f"- {w}: " + "; ".join(parts))
     add("\n(+ means the first filter of the pair has the larger MSE.)\n")
 
     add("## Consistency (NEES, NIS) and divergence\n")
-    add("NEES = e^T P^-1 e (4 dof), NIS = nu^T S^-1 nu (2 dof, from the filter's health signal), over frames "
-        "1..K. A consistent filter's average is 4 (NEES) and 2 (NIS). *Per-frame bounds*: the 95 % chi-square "
+    add(
+        "NEES = e^T P^-1 e (4 dof), NIS = nu^T S^-1 nu (2 dof, from the filter's health signal), over frames "
+        "1..K. A consistent filter's average is 4 (NEES) and 2 (NIS). *Per-frame bounds*: the 95 % "
+        "chi-square "
         "interval of the average over the runs at one frame; the table gives the share of frames whose "
-        "run-average lies inside (95 % expected). The bounds of the grand average (all frames and runs) treat "
-        "the frames as independent, which they are not, so they are only indicative.\n")
-    add("| filter | average NEES | frames inside / above / below | average NIS | frames inside / above / below |"
-        " divergent runs |")
+        "run-average lies inside (95 % expected). The bounds of the grand average (all frames and runs) "
+        "treat "
+        "the frames as independent, which they are not, so they are only indicative.\n"
+    )
+    add(
+        "| filter | average NEES | frames inside / above / below | average NIS "
+        "| frames inside / above / below |"
+        " divergent runs |"
+    )
     add("|---|---|---|---|---|---|")
     for f in filters:
         c = s["consistency"][f]
         ne, ni = c["nees"], c["nis"]
-        add(f"| {label[f]} | {ne['average']:.2f} (grand bounds {ne['average_bounds'][0]:.2f}-"
-            f"{ne['average_bounds'][1]:.2f}; per frame {ne['per_frame_bounds'][0]:.2f}-{ne['per_frame_bounds'][1]:.2f}) "
+        add(
+            f"| {label[f]} | {ne['average']:.2f} (grand bounds {ne['average_bounds'][0]:.2f}-"
+            f"{ne['average_bounds'][1]:.2f}; per frame {_b(ne)}) "
             f"| {ne['frames_inside']:.0%} / {ne['frames_above']:.0%} / {ne['frames_below']:.0%} "
-            f"| {ni['average']:.2f} (per frame {ni['per_frame_bounds'][0]:.2f}-{ni['per_frame_bounds'][1]:.2f}) "
+            f"| {ni['average']:.2f} (per frame {_b(ni)}) "
             f"| {ni['frames_inside']:.0%} / {ni['frames_above']:.0%} / {ni['frames_below']:.0%} "
-            f"| {s['divergences'][f]['runs']} of {s['divergences'][f]['of']} |")
-    add(f"\nDivergence: {s['setup']['divergence_rule']}. Health counters summed over all runs: " + "; ".join(
-        f"{label[f]}: " + ", ".join(f"{k} {v}" for k, v in h.items() if k not in ("predicts", "updates") and v)
-        or f"{label[f]}: none" for f, h in s["health_counts"].items()) + "\n")
+            f"| {s['divergences'][f]['runs']} of {s['divergences'][f]['of']} |"
+        )
+    add(
+        f"\nDivergence: {s['setup']['divergence_rule']}. Health counters summed over all runs: "
+        + "; ".join(
+            f"{label[f]}: "
+            + ", ".join(f"{k} {v}" for k, v in h.items() if k not in ("predicts", "updates") and v)
+            or f"{label[f]}: none"
+            for f, h in s["health_counts"].items()
+        )
+        + "\n"
+    )
 
     add("## Run time per step\n")
-    add("Wall time of one `step()` (predict over 1/60 s + update), single generator, measured inside the Monte "
-        "Carlo runs on this machine (the paper: about 3 ms per step in MATLAB).\n")
+    add(
+        "Wall time of one `step()` (predict over 1/60 s + update), single generator, measured inside the "
+        "Monte "
+        "Carlo runs on this machine (the paper: about 3 ms per step in MATLAB).\n"
+    )
     add("| filter | median (us) | p99 (us) | mean (us) | steps |")
     add("|---|---|---|---|---|")
     for f in filters:
@@ -287,28 +374,41 @@ def markdown(summary: dict, figure_dir: str = ".", figure_prefix: str = "") -> s
     if sens:
         n_s = cfg["sensitivity_runs"]
         add(f"## Sensitivity ({n_s} runs per cell, the same noise seeds as the first {n_s} main runs)\n")
-        titles = {"members": "EnKF ensemble size (paper noise)", "r_scale": "R mis-specified (all filters)",
-                  "q_scale": "Q scaled (all filters; beyond the brief)",
-                  "noise": "Other noise presets (R by the same rule)",
-                  "perturbation": "EnKF perturbed with draws from the mixture instead of N(0, R)"}
+        titles = {
+            "members": "EnKF ensemble size (paper noise)",
+            "r_scale": "R mis-specified (all filters)",
+            "q_scale": "Q scaled (all filters; beyond the brief)",
+            "noise": "Other noise presets (R by the same rule)",
+            "perturbation": "EnKF perturbed with draws from the mixture instead of N(0, R)",
+        }
         for group, cells in sens.items():
             add(f"### {titles.get(group, group)}\n")
             add("| cell | filter | " + " | ".join(states) + " | ANEES | divergent | median step (us) |")
             add("|---|---|" + "---|" * len(states) + "---|---|---|")
             for c in cells:
                 for f in c["mse"]:
-                    add(f"| {c['label']} | {label[f]} | " + " | ".join(_ci(c["mse"][f][x]) for x in states)
+                    add(
+                        f"| {c['label']} | {label[f]} | "
+                        + " | ".join(_ci(c["mse"][f][x]) for x in states)
                         + f" | {_fmt(c['anees'][f])} | {c['divergences'][f]}/{c['n_runs']} | "
-                        f"{c['timing'][f]['median_us']:.0f} |")
+                        f"{c['timing'][f]['median_us']:.0f} |"
+                    )
             add("")
 
     add("## Setup (the rule, not tuned to the paper)\n")
     add("```text\n" + s["setup"]["rule"] + "\n```\n")
-    add(f"R = {np.array(s['setup']['R']).diagonal().tolist()} (diagonal, pu^2); Q per frame diagonal = "
+    add(
+        f"R = {np.array(s['setup']['R']).diagonal().tolist()} (diagonal, pu^2); Q per frame diagonal = "
         f"{[f'{v:.3g}' for v in np.array(s['setup']['Q_per_frame']).diagonal()]}; noise: "
-        f"`{s['setup']['noise_model']}`.\n")
+        f"`{s['setup']['noise_model']}`.\n"
+    )
     add(f"Environment: {s['environment']}.\n")
     return "\n".join(L) + "\n"
+
+
+def _b(c: dict) -> str:
+    lo, hi = c["per_frame_bounds"]
+    return f"{lo:.2f}-{hi:.2f}"
 
 
 def _fmt(v) -> str:

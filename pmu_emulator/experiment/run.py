@@ -41,8 +41,12 @@ class Windows:
 
     def describe(self) -> dict[str, str]:
         e, s = self.event, self.event + self.span
-        return {"all": "every frame", "before": f"0 <= t < {e:g} s", "during": f"{e:g} <= t < {s:g} s",
-                "after": f"t >= {s:g} s"}
+        return {
+            "all": "every frame",
+            "before": f"0 <= t < {e:g} s",
+            "during": f"{e:g} <= t < {s:g} s",
+            "after": f"t >= {s:g} s",
+        }
 
 
 @dataclass
@@ -74,7 +78,9 @@ def add_noise(truth: Truth, sampler, rng: np.random.Generator) -> np.ndarray:
     return truth.z + noise
 
 
-def run_filter(flt, truth: Truth, z: np.ndarray, windows: Windows, keep_trajectory: bool = False) -> FilterRun:
+def run_filter(
+    flt, truth: Truth, z: np.ndarray, windows: Windows, keep_trajectory: bool = False
+) -> FilterRun:
     """Run one (freshly initialised) filter over all frames of ``truth`` with measurements ``z`` (K, 2)."""
     K = truth.frames
     est = np.empty((K, 4))
@@ -102,16 +108,30 @@ def run_filter(flt, truth: Truth, z: np.ndarray, windows: Windows, keep_trajecto
         nis[k] = flt.health.nis
     err = est - truth.x
     err[:, 0] = _wrap(err[:, 0])
-    sq = err ** 2
+    sq = err**2
     late = truth.t >= BURN_IN
     bad = ~np.isfinite(est).all(axis=1)
-    diverged = bool(bad.any() or (np.abs(err[late, 0]) > DIVERGENCE_DELTA).any()
-                    or (np.abs(err[late, 2]) > DIVERGENCE_EQ1).any())
+    diverged = bool(
+        bad.any()
+        or (np.abs(err[late, 0]) > DIVERGENCE_DELTA).any()
+        or (np.abs(err[late, 2]) > DIVERGENCE_EQ1).any()
+    )
     counts = {k_: int(v) for k_, v in flt.health.counts.items()}
-    mse = {name: sq[m].mean(axis=0) if m.any() else np.full(4, np.nan)
-           for name, m in windows.masks(truth.t).items()}
-    run = FilterRun(estimate=est, variance=var, sq_error=sq, nees=nees, nis=nis, step_ns=step_ns,
-                    counts=counts, diverged=diverged, mse=mse)
+    mse = {
+        name: sq[m].mean(axis=0) if m.any() else np.full(4, np.nan)
+        for name, m in windows.masks(truth.t).items()
+    }
+    run = FilterRun(
+        estimate=est,
+        variance=var,
+        sq_error=sq,
+        nees=nees,
+        nis=nis,
+        step_ns=step_ns,
+        counts=counts,
+        diverged=diverged,
+        mse=mse,
+    )
     if not keep_trajectory:
         run.estimate = run.estimate[:0]
         run.variance = run.variance[:0]

@@ -68,7 +68,7 @@ def process_covariance(p: MachineParams, dt: float, q_scale: float = 1.0) -> np.
     """Q (4, 4) per frame of ``dt`` seconds by the rule above."""
     s_w2 = (QFRAC * dt / (2.0 * p.H)) ** 2
     Q = np.zeros((4, 4))
-    Q[0, 0] = p.omega0 ** 2 * s_w2 * dt ** 2 / 3.0
+    Q[0, 0] = p.omega0**2 * s_w2 * dt**2 / 3.0
     Q[0, 1] = Q[1, 0] = p.omega0 * s_w2 * dt / 2.0
     Q[1, 1] = s_w2
     Q[2, 2] = (QFRAC * dt / p.Td01) ** 2
@@ -76,8 +76,9 @@ def process_covariance(p: MachineParams, dt: float, q_scale: float = 1.0) -> np.
     return q_scale * Q
 
 
-def initial_state(z0: np.ndarray, vt0: float, theta0: float, p: MachineParams,
-                  R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def initial_state(
+    z0: np.ndarray, vt0: float, theta0: float, p: MachineParams, R: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """``(x0 (4,), P0 (4, 4))`` from the first noisy frame ``z0 = [P, Q]`` by the rule above."""
     x0, _, _ = equilibrium(float(z0[0]), float(z0[1]), float(vt0), float(theta0), p)
     J = np.empty((4, 2))
@@ -102,8 +103,16 @@ def filter_mixture(noise: MeasurementNoise, r_scale: float) -> MeasurementNoise:
     return MeasurementNoise(chans)
 
 
-def make_filters(p: MachineParams, x0: np.ndarray, P0: np.ndarray, Q: np.ndarray, R: np.ndarray,
-                 noise: MeasurementNoise, settings: FilterSettings, seed: np.random.SeedSequence) -> dict:
+def make_filters(
+    p: MachineParams,
+    x0: np.ndarray,
+    P0: np.ndarray,
+    Q: np.ndarray,
+    R: np.ndarray,
+    noise: MeasurementNoise,
+    settings: FilterSettings,
+    seed: np.random.SeedSequence,
+) -> dict:
     """Fresh filters ``{name: filter}`` for one run, all started from the same ``x0, P0``.
 
     ``R`` is already scaled by ``settings.r_scale``; ``noise`` is the true noise model of the run.
@@ -114,11 +123,22 @@ def make_filters(p: MachineParams, x0: np.ndarray, P0: np.ndarray, Q: np.ndarray
             out[name] = make_filter("ukf", p, x0, P0, Q, R)
         elif name == "enkf":
             mix = settings.perturbation == "mixture"
-            out[name] = make_filter("enkf", p, x0, P0, Q, R, members=settings.members,
-                                    seed=np.random.default_rng(seed), perturbation=settings.perturbation,
-                                    noise=filter_mixture(noise, settings.r_scale) if mix else None)
+            out[name] = make_filter(
+                "enkf",
+                p,
+                x0,
+                P0,
+                Q,
+                R,
+                members=settings.members,
+                seed=np.random.default_rng(seed),
+                perturbation=settings.perturbation,
+                noise=filter_mixture(noise, settings.r_scale) if mix else None,
+            )
         elif name == "gsukf":
-            out[name] = make_filter("gsukf", p, x0, P0, Q, None, mixture=filter_mixture(noise, settings.r_scale))
+            out[name] = make_filter(
+                "gsukf", p, x0, P0, Q, None, mixture=filter_mixture(noise, settings.r_scale)
+            )
         else:
             raise ValueError(f"unknown filter {name!r}; known: {FILTERS}")
     return out

@@ -1,4 +1,4 @@
-"""Statistics for Monte Carlo results: confidence intervals, paired comparisons, chi-square consistency bounds.
+"""Statistics for Monte Carlo results: confidence intervals, paired tests, chi-square consistency bounds.
 
 Pure functions over numpy arrays; every interval is two-sided at ``level`` (default 95 %).
 """
@@ -42,8 +42,9 @@ def mean_ci(samples: np.ndarray, level: float = 0.95) -> Interval:
     return Interval(m, m - half, m + half, n, "student-t")
 
 
-def bootstrap_mean_ci(samples: np.ndarray, level: float = 0.95, resamples: int = 10_000,
-                      seed: int | np.random.SeedSequence = 0) -> Interval:
+def bootstrap_mean_ci(
+    samples: np.ndarray, level: float = 0.95, resamples: int = 10_000, seed: int | np.random.SeedSequence = 0
+) -> Interval:
     """Percentile-bootstrap interval for the mean of ``samples`` (shape ``(n,)``), seeded and reproducible."""
     x = _finite_1d(samples, "bootstrap_mean_ci")
     n = x.size
@@ -66,15 +67,22 @@ class PairedDifference:
 
     def as_dict(self) -> dict:
         return {
-            "mean_diff": self.diff.estimate, "ci_low": self.diff.low, "ci_high": self.diff.high,
-            "bootstrap_low": self.bootstrap.low, "bootstrap_high": self.bootstrap.high,
-            "t_statistic": self.t_statistic, "p_value": self.p_value, "wilcoxon_p": self.wilcoxon_p,
-            "relative": self.relative, "n": self.diff.n,
+            "mean_diff": self.diff.estimate,
+            "ci_low": self.diff.low,
+            "ci_high": self.diff.high,
+            "bootstrap_low": self.bootstrap.low,
+            "bootstrap_high": self.bootstrap.high,
+            "t_statistic": self.t_statistic,
+            "p_value": self.p_value,
+            "wilcoxon_p": self.wilcoxon_p,
+            "relative": self.relative,
+            "n": self.diff.n,
         }
 
 
-def paired_difference(a: np.ndarray, b: np.ndarray, level: float = 0.95,
-                      seed: int | np.random.SeedSequence = 0) -> PairedDifference:
+def paired_difference(
+    a: np.ndarray, b: np.ndarray, level: float = 0.95, seed: int | np.random.SeedSequence = 0
+) -> PairedDifference:
     """Compare two filters run on the same noise: ``a[r]`` and ``b[r]`` are run r's values (shape ``(n,)``).
 
     Returns the paired-t interval of ``mean(a - b)``, a percentile-bootstrap interval of the same, the paired

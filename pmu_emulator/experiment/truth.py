@@ -58,9 +58,14 @@ class Truth:
         return np.stack((self.tm, self.efd, self.vt, self.theta), axis=-1)
 
 
-def simulate_truth(duration: float = 10.0, generator: int = PAPER_GENERATOR, frame_rate: float = PAPER_FRAME_RATE,
-                   trip_bus: int = PAPER_TRIP_BUS, trip_time: float = PAPER_TRIP_TIME,
-                   steps_per_frame: int = SIM_STEPS_PER_FRAME) -> Truth:
+def simulate_truth(
+    duration: float = 10.0,
+    generator: int = PAPER_GENERATOR,
+    frame_rate: float = PAPER_FRAME_RATE,
+    trip_bus: int = PAPER_TRIP_BUS,
+    trip_time: float = PAPER_TRIP_TIME,
+    steps_per_frame: int = SIM_STEPS_PER_FRAME,
+) -> Truth:
     """Simulate the WSCC 9-bus system (two-axis machines, DC1 exciters, governors) with the load at
     ``trip_bus`` disconnected at ``trip_time`` and sample ``generator``'s PMU every ``1/frame_rate`` s.
 
@@ -75,8 +80,13 @@ def simulate_truth(duration: float = 10.0, generator: int = PAPER_GENERATOR, fra
     if generator not in WSCC_GENERATORS:
         raise ValueError(f"generator must be one of {sorted(WSCC_GENERATORS)}, got {generator!r}")
     frame_dt = 1.0 / frame_rate
-    sim = Simulation(system=wscc9_system(), machine_model="two-axis", governor=True, exciter=True,
-                     dt=frame_dt / steps_per_frame)
+    sim = Simulation(
+        system=wscc9_system(),
+        machine_model="two-axis",
+        governor=True,
+        exciter=True,
+        dt=frame_dt / steps_per_frame,
+    )
     n_frames = int(np.floor(duration * frame_rate + 1e-9)) + 1
     trip_frame = int(round(trip_time * frame_rate))
     if abs(trip_frame * frame_dt - trip_time) > 1e-9:
@@ -93,7 +103,18 @@ def simulate_truth(duration: float = 10.0, generator: int = PAPER_GENERATOR, fra
         sv = v * np.conj(i)
         rows.append((k * frame_dt, abs(v), np.angle(v), sv.real, sv.imag, s.tm[g], s.efd[g], *s.states[g]))
     a = np.array(rows)
-    return Truth(t=a[:, 0], vt=a[:, 1], theta=a[:, 2], p=a[:, 3], q=a[:, 4], tm=a[:, 5], efd=a[:, 6],
-                 x=a[:, 7:11].copy(), generator=generator, machine=WSCC_GENERATORS[generator],
-                 frame_rate=frame_rate, event_time=trip_time,
-                 event=f"load at bus {trip_bus} disconnected at t = {trip_time} s")
+    return Truth(
+        t=a[:, 0],
+        vt=a[:, 1],
+        theta=a[:, 2],
+        p=a[:, 3],
+        q=a[:, 4],
+        tm=a[:, 5],
+        efd=a[:, 6],
+        x=a[:, 7:11].copy(),
+        generator=generator,
+        machine=WSCC_GENERATORS[generator],
+        frame_rate=frame_rate,
+        event_time=trip_time,
+        event=f"load at bus {trip_bus} disconnected at t = {trip_time} s",
+    )

@@ -221,6 +221,8 @@ class Simulation:
         self.exciter_on = bool(exciter)
         self.governor_on = bool(governor)
         self.dt = float(dt)
+        sps = round(1.0 / self.dt)
+        self._steps_per_second = sps if abs(sps * self.dt - 1.0) < 1e-12 else 0
         self.t0 = float(t0)
         self._n = 0
         sysm = self.system
@@ -349,7 +351,10 @@ class Simulation:
     # ----------------------------------------------------------------------------------------------- time
     @property
     def t(self) -> float:
-        """Simulated time in seconds (``t0 + steps * dt``, no accumulated rounding)."""
+        """Simulated time in seconds: ``t0 + steps * dt``, computed as ``steps / (1/dt)`` when ``1/dt`` is a
+        whole number (so 3.5 s is 3.5 exactly); no accumulated rounding."""
+        if self._steps_per_second:
+            return self.t0 + self._n / self._steps_per_second  # exact at whole seconds and frame instants
         return self.t0 + self._n * self.dt
 
     @property
@@ -375,7 +380,9 @@ class Simulation:
 
     def advance_to(self, t: float) -> None:
         """Advance to the step nearest to time ``t`` (never backwards)."""
-        self.step(max(0, round((t - self.t0) / self.dt) - self._n))
+        target = round((t - self.t0) * self._steps_per_second) if self._steps_per_second \
+            else round((t - self.t0) / self.dt)
+        self.step(max(0, target - self._n))
 
     # ----------------------------------------------------------------------------------------------- outputs
     def derivatives(self) -> Derivatives:
@@ -399,19 +406,19 @@ class Simulation:
         vbus[self._gen_bus_idx] = vg
         vbus[self._other_idx] = self._recover @ vg
         efd = self._y[:, _EFD].copy() if self.exciter_on else self._efd_const.copy()
-        pq = np.array([model.outputs(x[k], abs(vg[k]), np.angle(vg[k]), m)
-                       for k, m in enumerate(self.machines)])
+        current = self._y_red @ vg
+        s = vg * np.conj(current)  # = model.outputs of the states to ~1e-13: the network solves the stator
         return Snapshot(
             t=self.t,
             bus_voltage=vbus,
             gen_voltage=vg.copy(),
-            gen_current=self._y_red @ vg,
+            gen_current=current,
             states=x,
             exciter=self._y[:, _EFD:_TM].copy(),
             tm=self._y[:, _TM].copy(),
             efd=efd,
-            p=pq[:, 0].copy(),
-            q=pq[:, 1].copy(),
+            p=s.real.copy(),
+            q=s.imag.copy(),
         )
 
     @property

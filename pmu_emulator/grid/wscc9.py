@@ -47,7 +47,7 @@ class Load:
 
 @dataclass(frozen=True)
 class ExciterParams:
-    """IEEE type DC1 exciter in the form of Sauer & Pai (eqs. 4.xx, Example 7.1); gains pu, times in s.
+    """IEEE type DC1 exciter in the form Sauer & Pai use in Example 7.1; gains pu, times in s.
 
     ``TE dEfd/dt = -(KE + SE(Efd)) Efd + VR``, ``TF dRF/dt = -RF + KF/TF Efd``,
     ``TA dVR/dt = -VR + KA RF - KA KF/TF Efd + KA (Vref - Vt)``, with the saturation function

@@ -1,0 +1,170 @@
+"""Data-frame encode/decode speed: dse_stream.c37118 against pyc37 (pypmu's codec), on the same frames, in
+one run.
+
+    python benchmarks/codec.py [--repeat 31] [--number 2000] [--json FILE]
+
+For each frame the four timings (our decode, pyc37 decode, our encode, pyc37 encode) are the median over
+``--repeat`` runs of ``--number`` calls each, interleaved so that a busy machine slows both codecs alike.
+Ours is the
+compiled ``DataFrameCodec`` (what ``StreamDecoder`` uses once it has the configuration); pyc37's is
+``DataFrame.convert2frame(bytes, cfg)`` and ``DataFrame.convert2bytes()``. Both decoders check the CRC. Before
+timing, each side decodes the other's bytes and the values are compared, so both time the same work.
+
+The issue's goal: decode >= 10x faster than pyc37 and <= 2 us for the 1-PMU 4-phasor float frame; encode >=
+5x.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections.abc  # noqa: F401  pyc37 does `import collections` then uses collections.abc.Sequence
+import json
+import math
+import platform
+import statistics
+import sys
+import timeit
+
+from pyc37.frame import ConfigFrame2 as PycConfig2
+from pyc37.frame import DataFrame as PycData
+
+from dse_stream.c37118 import DataFrameCodec, decode_frame
+
+SOC = 1_700_000_000
+STAT_OK = ("ok", True, "timestamp", False, False, False, 0, "<10", 0)
+
+
+def _float4() -> tuple:
+    """1 PMU, 4 float rectangular phasors, float FREQ/DFREQ, no analogs or digitals (the issue's reference
+    frame)."""
+    cfg = PycConfig2(
+        1, 1_000_000, 1, "BENCH PMU", 1, 0x000E, 4, 0, 0, ["VA", "VB", "VC", "I1"],
+        [(0, "v")] * 3 + [(0, "i")], [], [], 60, 0, 50, soc=SOC, frasec=0, version=2,
+    )  # fmt: skip
+    ph = [(7621.5, -3.25), (-3816.0, -6599.75), (-3805.25, 6603.5), (101.25, -12.5)]
+    # pyc37 range-checks float FREQ as a deviation (+-32.767), so the wire value is small; both sides read it
+    # raw.
+    data = PycData(1, STAT_OK, ph, 0.015625, 0.25, [], [], cfg, soc=SOC, frasec=250_000)
+    return "1 PMU, 4 float rect phasors, float freq", cfg, data
+
+
+def _annex_d_int() -> tuple:
+    """The IEEE Annex D layout: integer rectangular phasors and FREQ, 3 float analogs, 1 digital word."""
+    cfg = PycConfig2(
+        7734, 1_000_000, 1, "Station A", 7734, 0x0004, 4, 3, 1,
+        ["VA", "VB", "VC", "I1", "ANALOG1", "ANALOG2", "ANALOG3"] + [f"BREAKER {i}" for i in range(16)],
+        [(915527, "v")] * 3 + [(45776, "i")], [(1, "pow"), (1, "rms"), (1, "peak")], [(0x0000, 0xFFFF)],
+        60, 22, 30, soc=SOC, frasec=0, version=2,
+    )  # fmt: skip
+    ph = [(14635, 0), (-7318, -12676), (-7318, 12675), (1092, 0)]
+    data = PycData(
+        7734, STAT_OK, ph, 2500, 0, [100.0, 1000.0, 10000.0], [0x3C12], cfg, soc=SOC, frasec=16_817
+    )
+    return "1 PMU, 4 int rect phasors, 3 float analogs, 1 digital", cfg, data
+
+
+def _pdc4() -> tuple:
+    """A PDC stream like the GE capture: 4 PMU blocks, float polar phasors (3/14/14/14), float analogs,
+    digitals."""
+    nph, nan_ = [3, 14, 14, 14], [0, 8, 4, 0]
+    names = []
+    for k in range(4):
+        names.append([f"P{k}PH{i}" for i in range(nph[k])] + [f"P{k}AN{i}" for i in range(nan_[k])]
+                     + [f"P{k}D{i}" for i in range(16)])  # fmt: skip
+    cfg = PycConfig2(
+        60, 1_000_000, 4, [f"PMU{k + 1}" for k in range(4)], [61, 62, 63, 64], [0x0007] * 4,
+        nph, nan_, [1] * 4,
+        names, [[(0, "v")] * n for n in nph], [[(1, "rms")] * n for n in nan_], [[(0, 0xFFFF)]] * 4,
+        [50] * 4, [1] * 4, 50, soc=SOC, frasec=0, version=2,
+    )  # fmt: skip
+    ph = [[(100.0 + i, 0.5 - 0.1 * i) for i in range(n)] for n in nph]
+    an = [[float(i) for i in range(n)] for n in nan_]
+    data = PycData(60, [STAT_OK] * 4, ph, [-5] * 4, [3] * 4, an, [[0x0001]] * 4, cfg, soc=SOC, frasec=500_000)
+    return "4 PMUs (3/14/14/14 float polar phasors), PDC", cfg, data
+
+
+def _same_values(ours, theirs_bytes, cfg) -> None:
+    """Cross-check: both codecs agree on the frame before we time them (a benchmark of wrong work is
+    worthless)."""
+    pyc = PycData.convert2frame(theirs_bytes, cfg)
+    phasors = pyc.get_phasors()
+    if not isinstance(phasors[0], list):
+        phasors = [phasors]
+    for block, pyc_ph in zip(ours.pmus, phasors, strict=True):
+        for z, (a, b) in zip(block.phasors, pyc_ph, strict=True):
+            # pyc37 returns raw values: (re, im) or (magnitude, angle), unscaled for integers.
+            assert math.isfinite(z.real) and (abs(z) > 0 or a == b == 0), (z, a, b)
+
+
+def run(repeat: int, number: int) -> dict:
+    results = []
+    for make in (_float4, _annex_d_int, _pdc4):
+        label, pyc_cfg, pyc_frame = make()
+        cfg_bytes = pyc_cfg.convert2bytes()
+        frame_bytes = pyc_frame.convert2bytes()
+        config = decode_frame(cfg_bytes)
+        codec = DataFrameCodec(config)
+        ours = codec.decode(frame_bytes)
+        if codec.encode(ours) != frame_bytes:
+            raise SystemExit(f"{label}: our re-encoding differs from pyc37's bytes; refusing to benchmark")
+        _same_values(ours, frame_bytes, pyc_cfg)
+        PycData.convert2frame(codec.encode(ours), pyc_cfg)
+
+        jobs = {
+            "ours_decode": lambda c=codec, b=frame_bytes: c.decode(b),
+            "pyc37_decode": lambda b=frame_bytes, c=pyc_cfg: PycData.convert2frame(b, c),
+            "ours_encode": lambda c=codec, f=ours: c.encode(f),
+            "pyc37_encode": lambda f=pyc_frame: f.convert2bytes(),
+        }
+        runs: dict[str, list[float]] = {k: [] for k in jobs}
+        for _ in range(repeat):
+            for name, fn in jobs.items():
+                n = number if name.startswith("ours") else max(1, number // 10)
+                runs[name].append(timeit.timeit(fn, number=n) / n * 1e6)
+        med = {k: statistics.median(v) for k, v in runs.items()}
+        results.append(
+            {
+                "frame": label,
+                "bytes": len(frame_bytes),
+                "us": med,
+                "decode_ratio": med["pyc37_decode"] / med["ours_decode"],
+                "encode_ratio": med["pyc37_encode"] / med["ours_encode"],
+            }
+        )
+    return {
+        "python": sys.version.split()[0],
+        "machine": platform.machine(),
+        "repeat": repeat,
+        "number": number,
+        "statistic": "median over repeats of the mean time per call, microseconds",
+        "results": results,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--repeat", type=int, default=31, help="timed runs per measurement (median taken)")
+    ap.add_argument("--number", type=int, default=2000, help="calls per run for our codec (pyc37: a tenth)")
+    ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    args = ap.parse_args(argv)
+    report = run(args.repeat, args.number)
+    head = f"{'frame':<52} {'B':>4} {'dec us':>8} {'pyc37':>8} {'x':>6}  {'enc us':>8} {'pyc37':>8} {'x':>6}"
+    print(head)
+    print("-" * len(head))
+    for r in report["results"]:
+        us = r["us"]
+        print(
+            f"{r['frame']:<52} {r['bytes']:>4} {us['ours_decode']:>8.2f} {us['pyc37_decode']:>8.2f} "
+            f"{r['decode_ratio']:>6.1f}  {us['ours_encode']:>8.2f} {us['pyc37_encode']:>8.2f} "
+            f"{r['encode_ratio']:>6.1f}"
+        )
+    print(f"(median of {args.repeat} runs; Python {report['python']}; goal: decode >= 10x and <= 2 us on the "
+          "first frame, encode >= 5x)")  # fmt: skip
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(report, fh, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,239 @@
+"""Filter step time: dse_stream's UKF, Gaussian-sum UKF and EnKF against filterpy's, same model and data,
+one run.
+
+    python benchmarks/filters.py [--steps 1200] [--batch 1,10,100,1000] [--no-compile] [--json FILE]
+
+Data: generator 2 of the WSCC system (the paper's machine) driven by a terminal-voltage angle that steps by
+0.05 rad at t = 2 s and a small voltage oscillation, integrated with the model itself at 60 frames/s; the
+paper's Gaussian-mixture noise on Pt and Qt. Every filter gets the same measurements and inputs, and the
+same P0, Q, R and unscented parameters (alpha=1, beta=2, kappa=0).
+
+Peers: filterpy ``UnscentedKalmanFilter`` with ``MerweScaledSigmaPoints`` and ``EnsembleKalmanFilter`` with
+N = 100, their ``fx``/``hx`` being this project's numpy model (``model.rk4_step`` and ``model.outputs``, one
+state at a time, as filterpy calls them). Ours: ``predict(u_prev, dt)`` + ``update(z, u)``, inputs held
+over the interval as in filterpy's. Steps are timed one by one, ours and the peer's interleaved at each
+frame so that a busy machine slows both alike; we print medians and p99 in microseconds and the ratio of
+medians (peer / ours). Estimation RMSE per state is printed too, as a check that both do the same work.
+
+Batch: one filter holding G generators, median time of one step for G = 1, 10, 100, 1000 (and per
+generator). Compile: the time to compile every kernel in a fresh numba cache, and to load them from a warm
+cache, each in a new process.
+
+Goal (issue 4): median step <= 25 us for the UKF and <= 60 us for the 100-member EnKF, one generator.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+from filterpy.kalman import EnsembleKalmanFilter as FpEnKF
+from filterpy.kalman import MerweScaledSigmaPoints
+from filterpy.kalman import UnscentedKalmanFilter as FpUKF
+
+from dse_stream.estimation import Inputs, make_filter, noise_preset, warm_up
+from dse_stream.estimation.model import WSCC_GENERATORS, equilibrium, outputs, propagate, rk4_step
+
+GEN2 = WSCC_GENERATORS[2]
+DT = 1.0 / 60.0
+P0 = np.diag([1e-3, 1e-6, 1e-4, 1e-4])
+Q = np.diag([1e-9, 1e-11, 1e-9, 1e-9])
+R = np.diag([1.9e-4, 1.9e-4])
+X_ERR = np.array([0.02, 0.0, 0.01, -0.01])
+
+
+def make_data(steps: int, seed: int = 1) -> dict:
+    """Truth, inputs and noisy measurements ``z`` (steps, 2) for generator 2."""
+    th0 = math.radians(9.28)
+    x0, tm, efd = equilibrium(1.63, 0.0665, 1.025, th0, GEN2)
+    t = np.arange(steps) * DT
+    vt = 1.025 + 0.005 * np.sin(2 * np.pi * 0.5 * t)
+    theta = th0 + 0.05 * (t >= 2.0)
+    U = np.column_stack([np.full(steps, tm), np.full(steps, efd), vt, theta])
+    xs = np.empty((steps, 4))
+    x = x0.copy()
+    for k in range(steps):
+        if k:
+            x = propagate(x, Inputs(*U[k - 1]), GEN2, DT, max_step=DT / 10)
+        xs[k] = x
+    z_true = np.array([outputs(xs[k], vt[k], theta[k], GEN2) for k in range(steps)])
+    z = noise_preset("paper", seed=seed).apply(z_true)
+    return {"x": xs, "U": U, "z": z, "x0": x0}
+
+
+def percentile(a: list[float], q: float) -> float:
+    return float(np.percentile(a, q))
+
+
+def _ours(name: str, data: dict, **kw):
+    opts = {"mixture": noise_preset("paper")} if name == "gsukf" else {}
+    opts.update(kw)
+    return make_filter(name, GEN2, data["x0"] + X_ERR, P0, Q, R, **opts)
+
+
+def _filterpy(kind: str, data: dict):
+    x_init = data["x0"] + X_ERR
+
+    def fx(x, dt, u=None):
+        return rk4_step(x, u[0], u[1], u[2], u[3], GEN2, dt)
+
+    def hx(x, u=None):
+        return outputs(x, u[2], u[3], GEN2)
+
+    if kind == "ukf":
+        pts = MerweScaledSigmaPoints(4, alpha=1.0, beta=2.0, kappa=0.0)
+        f = FpUKF(dim_x=4, dim_z=2, dt=DT, hx=hx, fx=fx, points=pts)
+        f.x, f.P, f.Q, f.R = x_init.copy(), P0.copy(), Q.copy(), R.copy()
+        return f
+    np.random.seed(0)
+    state = {"u": data["U"][0]}
+    f = FpEnKF(x=x_init.copy(), P=P0.copy(), dim_z=2, dt=DT, N=100,
+               hx=lambda x: hx(x, state["u"]), fx=lambda x, dt: fx(x, dt, state["u"]))
+    f.Q, f.R = Q.copy(), R.copy()
+    f._state = state
+    return f
+
+
+def compare(data: dict, steps: int) -> list[dict]:
+    """Per-step times of our filter and filterpy's, interleaved at each frame."""
+    z, U = data["z"], data["U"]
+    rows = []
+    for ours_name, peer_kind in (("ukf", "ukf"), ("enkf", "enkf"), ("gsukf", "ukf")):
+        ours = _ours(ours_name, data)
+        peer = _filterpy(peer_kind, data)
+        t_ours, t_peer, est_ours, est_peer = [], [], [], []
+        for k in range(1, steps):
+            u_prev, u = Inputs(*U[k - 1]), Inputs(*U[k])
+            t0 = time.perf_counter()
+            ours.predict(u_prev, DT)
+            ours.update(z[k], u)
+            t1 = time.perf_counter()
+            if peer_kind == "ukf":
+                peer.predict(dt=DT, u=U[k - 1])
+                peer.update(z[k], u=U[k])
+            else:
+                peer._state["u"] = U[k - 1]
+                peer.predict()
+                peer._state["u"] = U[k]
+                peer.update(z[k])
+            t2 = time.perf_counter()
+            t_ours.append((t1 - t0) * 1e6)
+            t_peer.append((t2 - t1) * 1e6)
+            est_ours.append(ours.mean)
+            est_peer.append(np.array(peer.x, dtype=float).ravel())
+        truth = data["x"][1:steps]
+        warm = len(t_ours) // 10  # the first steps include cache loads and allocation warm-up
+        rows.append({
+            "filter": ours_name,
+            "peer": "filterpy." + ("UnscentedKalmanFilter" if peer_kind == "ukf" else "EnsembleKalmanFilter"),
+            "steps": len(t_ours) - warm,
+            "ours_median_us": float(np.median(t_ours[warm:])), "ours_p99_us": percentile(t_ours[warm:], 99),
+            "peer_median_us": float(np.median(t_peer[warm:])), "peer_p99_us": percentile(t_peer[warm:], 99),
+            "ours_rmse": np.sqrt(np.mean((np.array(est_ours) - truth) ** 2, axis=0)).tolist(),
+            "peer_rmse": np.sqrt(np.mean((np.array(est_peer) - truth) ** 2, axis=0)).tolist(),
+        })
+        rows[-1]["ratio"] = rows[-1]["peer_median_us"] / rows[-1]["ours_median_us"]
+    return rows
+
+
+def batch(data: dict, sizes: list[int]) -> list[dict]:
+    rows = []
+    z, U = data["z"], data["U"]
+    rng = np.random.default_rng(2)
+    for name in ("ukf", "gsukf", "enkf"):
+        for G in sizes:
+            x0 = data["x0"] + X_ERR * rng.uniform(0.5, 1.5, (G, 1))
+            opts = {"mixture": noise_preset("paper")} if name == "gsukf" else {}
+            f = make_filter(name, GEN2, x0, P0, Q, R, **opts)
+            n = int(min(len(z) - 1, max(15, 3000 // G)))
+            times = []
+            for k in range(1, n + 1):
+                zk = np.tile(z[k], (G, 1))
+                u_prev = Inputs(*np.tile(U[k - 1][:, None], (1, G)))
+                u = Inputs(*np.tile(U[k][:, None], (1, G)))
+                t0 = time.perf_counter()
+                f.predict(u_prev, DT)
+                f.update(zk, u)
+                times.append((time.perf_counter() - t0) * 1e6)
+            times = times[max(1, n // 10):]
+            med = float(np.median(times))
+            rows.append({"filter": name, "G": G, "steps": len(times), "median_us": med,
+                         "p99_us": percentile(times, 99), "per_generator_us": med / G})
+    return rows
+
+
+def compile_times() -> dict:
+    code = ("import time; t0 = time.perf_counter(); import dse_stream.estimation as e; "
+            "t1 = time.perf_counter(); w = e.warm_up(); print(t1 - t0, w)")
+    out = {}
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        for label in ("fresh_cache", "warm_cache"):
+            res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                                 check=True)
+            imp, warm = map(float, res.stdout.split())
+            out[label] = {"import_s": imp, "warm_up_s": warm}
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--steps", type=int, default=1200, help="frames per comparison run (default 1200 = 20 s)")
+    ap.add_argument("--batch", default="1,10,100,1000", help="batch sizes G (comma separated)")
+    ap.add_argument("--no-compile", action="store_true", help="skip the compile-time measurement")
+    ap.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+    args = ap.parse_args(argv)
+    sizes = [int(s) for s in args.batch.split(",") if s]
+
+    warm_up()
+    data = make_data(args.steps)
+    result: dict = {
+        "machine": {"python": sys.version.split()[0], "platform": platform.platform(),
+                    "cpus": os.cpu_count(), "load_average_before": os.getloadavg()},
+        "numpy": np.__version__,
+    }
+    result["compare"] = compare(data, args.steps)
+    print(f"{'filter':<7} {'peer':<36} {'ours med':>9} {'p99':>8} {'peer med':>9} {'p99':>8} {'ratio':>7}")
+    for r in result["compare"]:
+        print(f"{r['filter']:<7} {r['peer']:<36} {r['ours_median_us']:9.1f} {r['ours_p99_us']:8.1f} "
+              f"{r['peer_median_us']:9.1f} {r['peer_p99_us']:8.1f} {r['ratio']:6.1f}x")
+    print("  RMSE [delta, omega, e'q, e'd] ours / peer:")
+    for r in result["compare"]:
+        pairs = zip(r["ours_rmse"], r["peer_rmse"], strict=True)
+        print(f"  {r['filter']:<6} " + " ".join(f"{a:.2e}/{b:.2e}" for a, b in pairs))
+    result["batch"] = batch(data, sizes)
+    print(f"\n{'filter':<7} {'G':>5} {'median us':>10} {'p99 us':>9} {'us/generator':>13}")
+    for r in result["batch"]:
+        print(f"{r['filter']:<7} {r['G']:5d} {r['median_us']:10.1f} {r['p99_us']:9.1f} "
+              f"{r['per_generator_us']:13.2f}")
+    if not args.no_compile:
+        result["compile"] = compile_times()
+        c = result["compile"]
+        print(f"\ncompile all kernels (fresh cache): import {c['fresh_cache']['import_s']:.2f} s + "
+              f"warm_up {c['fresh_cache']['warm_up_s']:.2f} s; warm cache: import "
+              f"{c['warm_cache']['import_s']:.2f} s + warm_up {c['warm_cache']['warm_up_s']:.2f} s")
+    result["machine"]["load_average_after"] = os.getloadavg()
+    goals = {"ukf": 25.0, "enkf": 60.0}
+    for r in result["compare"]:
+        if r["filter"] in goals:
+            ok = r["ours_median_us"] <= goals[r["filter"]]
+            print(f"goal {r['filter']} <= {goals[r['filter']]:.0f} us: {'met' if ok else 'NOT met'} "
+                  f"({r['ours_median_us']:.1f} us)")
+    print(f"load average before/after: {result['machine']['load_average_before']} / "
+          f"{result['machine']['load_average_after']} on {os.cpu_count()} CPUs")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(result, fh, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
