@@ -38,6 +38,7 @@ MIN_PYTHON = (3, 11)
 TEST_EXTRAS = ("test",)
 DEMO_EXTRAS: tuple[str, ...] = ()
 BENCH_EXTRAS = ("bench",)
+GRPC_OFFSET = 786  # dse-stream's web viewer: gRPC proxy port = page port + 786 (9090 -> 9876)
 
 
 class DevError(Exception):
@@ -261,22 +262,34 @@ def summary_line(samples: list, prev: tuple[float, float] | None) -> tuple[str, 
     return line, (now, processed if not math.isnan(processed) else 0.0)
 
 
+def group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except (ProcessLookupError, PermissionError):
+        return False
+    return True
+
+
 def stop(proc: subprocess.Popen, name: str, grace: float = 10.0) -> None:
-    """SIGINT (clean stop, sinks flushed), then SIGTERM, then SIGKILL, to the child's whole process group."""
+    """SIGINT (clean stop, sinks flushed), then SIGTERM, then SIGKILL, to the child's whole process group;
+    also when the child itself has exited, so that nothing it started (e.g. a viewer) outlives it."""
+    if os.name == "nt":
+        if proc.poll() is None:
+            proc.terminate()
+            proc.wait(timeout=grace)
+        return
     for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
-        if proc.poll() is not None:
+        if proc.poll() is not None and not group_alive(proc.pid):
             return
         with contextlib.suppress(ProcessLookupError):
-            if os.name == "nt":
-                proc.send_signal(sig)
-            else:
-                os.killpg(proc.pid, sig)
-        try:
-            proc.wait(timeout=wait)
-        except subprocess.TimeoutExpired:
-            say(f"{name} still running after {signal.Signals(sig).name}")
-    if proc.poll() is None:
-        say(f"could not stop {name} (pid {proc.pid})")
+            os.killpg(proc.pid, sig)
+        deadline = time.monotonic() + wait
+        while time.monotonic() < deadline and (proc.poll() is None or group_alive(proc.pid)):
+            time.sleep(0.1)
+        if proc.poll() is None or group_alive(proc.pid):
+            say(f"{name} (process group {proc.pid}) still running after {signal.Signals(sig).name}")
+    if proc.poll() is None or group_alive(proc.pid):
+        say(f"could not stop {name} (process group {proc.pid})")
 
 
 @contextlib.contextmanager
@@ -306,7 +319,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
     taken: set[int] = set()
     pmu_port = pick_port(args.pmu_port, taken)
     metrics_port = pick_port(args.metrics_port, taken)
-    viewer_port = pick_port(args.viewer_port, taken) if args.viewer else 0
+    viewer_port = 0
+    if args.viewer:  # the daemon serves the page on viewer_port and its gRPC proxy on viewer_port + 786
+        viewer_port = pick_port(args.viewer_port, taken)
+        while not port_free(viewer_port + GRPC_OFFSET):
+            viewer_port = pick_port(0, taken)
+        taken.add(viewer_port + GRPC_OFFSET)
 
     def on_signal(signum, frame):  # Ctrl-C or SIGTERM: unwind once; the context managers stop the children
         signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -322,7 +340,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     daemon = [str(venv_bin("dse-stream")), "run", "--pmu", f"127.0.0.1:{pmu_port}", "--noise", args.noise,
               "--metrics", f"127.0.0.1:{metrics_port}", "--rrd", str(rrd)]
     if args.viewer:
-        daemon += ["--viewer", "--viewer-port", str(viewer_port)]
+        config = out / "demo-config.toml"  # the viewer's port is a configuration key, not a flag
+        config.write_text(f"# written by dev.py demo\n[outputs]\nviewer_port = {viewer_port}\n")
+        daemon += ["--config", str(config), "--viewer"]
     if args.duration:
         daemon += ["--duration", str(args.duration)]
     metrics_url = f"http://127.0.0.1:{metrics_port}/metrics"
@@ -338,7 +358,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
                       "load at bus 5 disconnected at t = 3.5 s)")
                 print(f"  Prometheus metrics         {metrics_url}")
                 if args.viewer:
-                    print(f"  Rerun web viewer           http://127.0.0.1:{viewer_port}/ (in a browser)")
+                    grpc = f"rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{viewer_port + GRPC_OFFSET}%2Fproxy"
+                    print(f"  Rerun web viewer           http://127.0.0.1:{viewer_port}/?url={grpc}")
                 print(f"  Recording                  {rrd}")
                 print(f"  Logs                       {out / 'demo-emulator.log'}, {daemon_log}")
                 print("  Stop with Ctrl-C" + (f" (or it stops by itself after {args.duration:g} s)"

@@ -42,6 +42,8 @@ services:
     command:
       - dse-stream
       - run
+      - --config
+      - /etc/dse-stream/estimator.toml
       - --pmu
       - ${DSE_PMU:-emulator:4712}
       - --transport
@@ -52,11 +54,10 @@ services:
       - ${DSE_NOISE:-paper}
       - --metrics
       - 0.0.0.0:9108
-      - --grpc
-      - ${DSE_RERUN_GRPC:-rerun+http://viewer:9876/proxy}
       - --rrd
       - /data/estimates.rrd
     volumes:
+      - ${DSE_CONFIG:-./deploy/estimator.toml}:/etc/dse-stream/estimator.toml:ro
       - estimator-data:/data
     ports:
       - "127.0.0.1:${DSE_METRICS_PORT:-9108}:9108/tcp"

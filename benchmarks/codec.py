@@ -20,6 +20,7 @@ import argparse
 import collections.abc  # noqa: F401  pyc37 does `import collections` then uses collections.abc.Sequence
 import json
 import math
+import os
 import platform
 import statistics
 import sys
@@ -96,6 +97,17 @@ def _same_values(ours, theirs_bytes, cfg) -> None:
             assert math.isfinite(z.real) and (abs(z) > 0 or a == b == 0), (z, a, b)
 
 
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
 def run(repeat: int, number: int) -> dict:
     results = []
     for make in (_float4, _annex_d_int, _pdc4):
@@ -134,6 +146,8 @@ def run(repeat: int, number: int) -> dict:
     return {
         "python": sys.version.split()[0],
         "machine": platform.machine(),
+        "cpu": _cpu_model(),
+        "cores": os.cpu_count(),
         "repeat": repeat,
         "number": number,
         "statistic": "median over repeats of the mean time per call, microseconds",
@@ -158,8 +172,9 @@ def main(argv: list[str] | None = None) -> int:
             f"{r['decode_ratio']:>6.1f}  {us['ours_encode']:>8.2f} {us['pyc37_encode']:>8.2f} "
             f"{r['encode_ratio']:>6.1f}"
         )
-    print(f"(median of {args.repeat} runs; Python {report['python']}; goal: decode >= 10x and <= 2 us on the "
-          "first frame, encode >= 5x)")  # fmt: skip
+    print(f"(median of {args.repeat} runs; Python {report['python']}; {report['cpu']}, "
+          f"{report['cores']} cores)")  # fmt: skip
+    print("goal (issue 2): decode >= 10x faster than pyc37 and <= 2 us on the first frame; encode >= 5x")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(report, fh, indent=2)

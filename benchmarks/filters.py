@@ -106,7 +106,7 @@ def compare(data: dict, steps: int) -> list[dict]:
     """Per-step times of our filter and filterpy's, interleaved at each frame."""
     z, U = data["z"], data["U"]
     rows = []
-    for ours_name, peer_kind in (("ukf", "ukf"), ("enkf", "enkf"), ("gsukf", "ukf")):
+    for ours_name, peer_kind in (("ukf", "ukf"), ("enkf", "enkf"), ("gsukf", "ukf"), ("hukf", "ukf")):
         ours = _ours(ours_name, data)
         peer = _filterpy(peer_kind, data)
         t_ours, t_peer, est_ours, est_peer = [], [], [], []
@@ -136,7 +136,9 @@ def compare(data: dict, steps: int) -> list[dict]:
             "peer": "filterpy." + ("UnscentedKalmanFilter" if peer_kind == "ukf" else "EnsembleKalmanFilter"),
             "steps": len(t_ours) - warm,
             "ours_median_us": float(np.median(t_ours[warm:])), "ours_p99_us": percentile(t_ours[warm:], 99),
+            "ours_p10_us": percentile(t_ours[warm:], 10),
             "peer_median_us": float(np.median(t_peer[warm:])), "peer_p99_us": percentile(t_peer[warm:], 99),
+            "peer_p10_us": percentile(t_peer[warm:], 10),
             "ours_rmse": np.sqrt(np.mean((np.array(est_ours) - truth) ** 2, axis=0)).tolist(),
             "peer_rmse": np.sqrt(np.mean((np.array(est_peer) - truth) ** 2, axis=0)).tolist(),
         })
@@ -148,7 +150,7 @@ def batch(data: dict, sizes: list[int]) -> list[dict]:
     rows = []
     z, U = data["z"], data["U"]
     rng = np.random.default_rng(2)
-    for name in ("ukf", "gsukf", "enkf"):
+    for name in ("ukf", "gsukf", "hukf", "enkf"):
         for G in sizes:
             x0 = data["x0"] + X_ERR * rng.uniform(0.5, 1.5, (G, 1))
             opts = {"mixture": noise_preset("paper")} if name == "gsukf" else {}
@@ -166,7 +168,8 @@ def batch(data: dict, sizes: list[int]) -> list[dict]:
             times = times[max(1, n // 10):]
             med = float(np.median(times))
             rows.append({"filter": name, "G": G, "steps": len(times), "median_us": med,
-                         "p99_us": percentile(times, 99), "per_generator_us": med / G})
+                         "p10_us": percentile(times, 10), "p99_us": percentile(times, 99),
+                         "per_generator_us": med / G})
     return rows
 
 
@@ -201,18 +204,21 @@ def main(argv: list[str] | None = None) -> int:
         "numpy": np.__version__,
     }
     result["compare"] = compare(data, args.steps)
-    print(f"{'filter':<7} {'peer':<36} {'ours med':>9} {'p99':>8} {'peer med':>9} {'p99':>8} {'ratio':>7}")
+    print("step = predict + update, one generator, microseconds (p10 shows the cost on a quiet moment)")
+    print(f"{'filter':<7} {'peer':<36} {'ours med':>9} {'p10':>7} {'p99':>8} {'peer med':>9} {'p10':>7} "
+          f"{'p99':>8} {'ratio':>7}")
     for r in result["compare"]:
-        print(f"{r['filter']:<7} {r['peer']:<36} {r['ours_median_us']:9.1f} {r['ours_p99_us']:8.1f} "
-              f"{r['peer_median_us']:9.1f} {r['peer_p99_us']:8.1f} {r['ratio']:6.1f}x")
+        print(f"{r['filter']:<7} {r['peer']:<36} {r['ours_median_us']:9.1f} {r['ours_p10_us']:7.1f} "
+              f"{r['ours_p99_us']:8.1f} {r['peer_median_us']:9.1f} {r['peer_p10_us']:7.1f} "
+              f"{r['peer_p99_us']:8.1f} {r['ratio']:6.1f}x")
     print("  RMSE [delta, omega, e'q, e'd] ours / peer:")
     for r in result["compare"]:
         pairs = zip(r["ours_rmse"], r["peer_rmse"], strict=True)
         print(f"  {r['filter']:<6} " + " ".join(f"{a:.2e}/{b:.2e}" for a, b in pairs))
     result["batch"] = batch(data, sizes)
-    print(f"\n{'filter':<7} {'G':>5} {'median us':>10} {'p99 us':>9} {'us/generator':>13}")
+    print(f"\n{'filter':<7} {'G':>5} {'median us':>10} {'p10 us':>9} {'p99 us':>9} {'us/generator':>13}")
     for r in result["batch"]:
-        print(f"{r['filter']:<7} {r['G']:5d} {r['median_us']:10.1f} {r['p99_us']:9.1f} "
+        print(f"{r['filter']:<7} {r['G']:5d} {r['median_us']:10.1f} {r['p10_us']:9.1f} {r['p99_us']:9.1f} "
               f"{r['per_generator_us']:13.2f}")
     if not args.no_compile:
         result["compile"] = compile_times()

@@ -24,6 +24,7 @@ states a usable resolution in 16 bits.
 
 from __future__ import annotations
 
+import functools
 import math
 import uuid
 from dataclasses import dataclass, field
@@ -104,7 +105,8 @@ def integration_step(rate: int, max_step: float = MAX_STEP) -> tuple[float, int]
 
 
 def frame_timestamp(soc0: int, k: int, rate: int) -> Timestamp:
-    """Timestamp of frame ``k`` (0-based) of a stream whose frame 0 is at the whole UTC second ``soc0``."""
+    """Time stamp of the ``k``-th reporting instant (0-based, may exceed ``rate``) after the whole UTC second
+    ``soc0``: SOC ``soc0 + k // rate``, FRACSEC ``round((k % rate) * 1e6 / rate)``, time quality locked."""
     second, index = divmod(k, rate)
     fraction = (index * TIME_BASE + rate // 2) // rate  # round half up: 0, 16667, 33333, 50000, ...
     return Timestamp(soc=soc0 + second, fraction=fraction, time_base=TIME_BASE)
@@ -151,6 +153,14 @@ class PmuSettings:
     @property
     def is_float(self) -> bool:
         return self.data_format == "float"
+
+    @functools.cached_property
+    def channel_bases(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(index, V base, I base)``: the generators' positions in a snapshot (G,), and their phase-neutral
+        base voltage (V) and base current (A), each (G,)."""
+        kv = np.array([self.bus_kv[g] for g in self.generators])
+        return (np.array([g - 1 for g in self.generators]), kv * 1e3 / math.sqrt(3.0),
+                S_BASE_VA / (math.sqrt(3.0) * kv * 1e3))
 
 
 # --- configuration -----------------------------------------------------------------------------------------
@@ -269,11 +279,6 @@ class PmuSample:
     analogs: np.ndarray
 
 
-def _bases(settings: PmuSettings) -> tuple[np.ndarray, np.ndarray]:
-    kv = np.array([settings.bus_kv[g] for g in settings.generators])
-    return kv * 1e3 / math.sqrt(3.0), S_BASE_VA / (math.sqrt(3.0) * kv * 1e3)
-
-
 def measure(before, at, after, dt: float, settings: PmuSettings) -> PmuSample:
     """PMU quantities at ``at.t`` from three consecutive simulation snapshots ``dt`` seconds apart.
 
@@ -282,26 +287,23 @@ def measure(before, at, after, dt: float, settings: PmuSettings) -> PmuSample:
 
     Each snapshot has ``t``, ``gen_voltage`` and ``gen_current`` (3,) complex pu, ``states`` (3, 4),
     ``tm`` and ``efd`` (3,). FREQ and ROCOF are central differences of the voltage's absolute phase angle;
-    the angle differences are taken as ``angle(v1 * conj(v0))`` so wrapping at +-pi does not matter.
+    the angle differences are taken as ``angle(v1 / v0)`` so wrapping at +-pi does not matter.
     """
-    idx = [g - 1 for g in settings.generators]
-    vb, ib = _bases(settings)
-    v1 = np.asarray(at.gen_voltage)[idx]
-    v2 = np.asarray(after.gen_voltage)[idx]
-    ahead = np.angle(v2 * np.conj(v1))
-    if before is None:  # the first frame: nothing before it, take the forward difference for both sides
-        back = ahead
-    else:
-        back = np.angle(v1 * np.conj(np.asarray(before.gen_voltage)[idx]))
-    two_pi = 2.0 * math.pi
-    freq = settings.f0 + (back + ahead) / (2.0 * dt) / two_pi
-    rocof = (ahead - back) / (dt * dt) / two_pi
-    states = np.asarray(at.states)[idx]
-    analogs = np.column_stack((np.asarray(at.tm)[idx], np.asarray(at.efd)[idx], states))
+    idx, vb, ib = settings.channel_bases
+    v1 = at.gen_voltage[idx]
+    ahead = np.angle(after.gen_voltage[idx] / v1)
+    # the first frame has nothing before it: the forward difference stands for both sides
+    back = ahead if before is None else np.angle(v1 / before.gen_voltage[idx])
+    freq = (back + ahead) * (1.0 / (4.0 * math.pi * dt)) + settings.f0
+    rocof = (ahead - back) * (1.0 / (2.0 * math.pi * dt * dt))
+    analogs = np.empty((len(idx), 6))
+    analogs[:, 0] = at.tm[idx]
+    analogs[:, 1] = at.efd[idx]
+    analogs[:, 2:] = at.states[idx]
     return PmuSample(
         t=float(at.t),
         voltage=v1 * vb,
-        current=np.asarray(at.gen_current)[idx] * ib,
+        current=at.gen_current[idx] * ib,
         freq=freq,
         rocof=rocof,
         analogs=analogs,
@@ -349,6 +351,12 @@ class PmuSampler:
                              f"{self.dt!r} s for {settings.rate} frames/s")
         if simulation.steps_taken != 0:
             raise ValueError("the simulation must start at its first step")
+        system = simulation.system
+        for g in settings.generators:
+            kv = system.buses[system.bus_index(system.generators[g - 1].bus)].base_kv
+            if kv != settings.bus_kv[g]:
+                raise ValueError(f"generator {g}'s bus is {kv} kV in the simulated system, the PMU settings "
+                                 f"say {settings.bus_kv[g]} kV")
         self.simulation = simulation
         self.settings = settings
         self.runner = runner
@@ -359,7 +367,7 @@ class PmuSampler:
         sim = self.simulation
         if n <= sim.steps_taken:
             return
-        if self.runner is None:
+        if self.runner is None or self.runner.finished:
             sim.step(n - sim.steps_taken)
         else:
             self.runner.advance((n - sim.steps_taken) * self.dt)

@@ -23,56 +23,64 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
             "Simulate the WSCC 9-bus system with the bus-5 load trip at 3.5 s, take generator 2's PMU "
             "quantities at 60 frames/s, add the paper's bimodal Gaussian-mixture noise to P and Q in each "
             "Monte Carlo run, and run the UKF, the EnKF and the mixture-aware filter on the same noisy data. "
-            "Writes DIR/results.json, DIR/report.md and the figures (PNG)."
+            "Writes DIR/results.json, DIR/report.md and the figures (PNG). No network is used."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    parser.add_argument(
+    add = parser.add_argument
+    add(
         "--runs",
         type=_positive_int,
         default=None,
-        help=f"Monte Carlo runs of the main experiment (default {DEFAULT_RUNS}, {QUICK_RUNS} with --quick)",
+        metavar="N",
+        help=f"Monte Carlo runs of the main experiment (default {DEFAULT_RUNS}; {QUICK_RUNS} with --quick)",
     )
-    parser.add_argument(
+    add(
         "--seed",
         type=int,
         default=DEFAULT_SEED,
-        help="master seed; every run's noise and filter seeds are derived from it",
+        metavar="S",
+        help=f"master seed; every run's noise and EnKF seeds are derived from it (default {DEFAULT_SEED})",
     )
-    parser.add_argument(
+    add(
         "--out",
         type=Path,
         default=Path("reproduction"),
-        help="output directory for results.json, report.md and the PNG figures",
+        metavar="DIR",
+        help="output directory for results.json, report.md and the PNG figures (default ./reproduction)",
     )
-    parser.add_argument(
+    add(
         "--duration",
         type=_positive_float,
         default=DEFAULT_DURATION,
-        help="simulated seconds per run (the load trip is at 3.5 s)",
+        metavar="SECONDS",
+        help=f"simulated seconds per run; the load trip is at 3.5 s (default {DEFAULT_DURATION:g})",
     )
-    parser.add_argument(
-        "--quick", action="store_true", help=f"smoke test: {QUICK_RUNS} runs and no sensitivity study"
+    add(
+        "--quick",
+        action="store_true",
+        help=f"smoke test: {QUICK_RUNS} runs (unless --runs is given) and no sensitivity study",
     )
-    parser.add_argument(
+    add(
         "--sensitivity-runs",
         type=_positive_int,
         default=None,
-        help="Monte Carlo runs per sensitivity cell (default: min(runs, 20))",
+        metavar="N",
+        help="Monte Carlo runs per sensitivity cell (default: the smaller of --runs and 20)",
     )
-    parser.add_argument(
+    add(
         "--no-sensitivity",
         action="store_true",
-        help="skip the sensitivity study (ensemble size, R mis-specification, noise presets)",
+        help="skip the sensitivity study (ensemble size, R and Q scaling, noise presets, model mismatch)",
     )
-    parser.add_argument(
+    add(
         "--docs",
         type=Path,
         default=None,
-        help="also write a Markdown copy of the report to this path with the figures "
-        "copied next to it under figures/ (used for docs/reproduction.md)",
+        metavar="PATH",
+        help="also write the report to PATH (e.g. docs/reproduction.md) with the figures copied to "
+        "PATH's directory under figures/reproduction-*.png",
     )
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
+    add("--no-progress", action="store_true", help="no progress bar, even on a terminal")
     parser.set_defaults(func=run)
     return parser
 

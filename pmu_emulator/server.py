@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import dataclasses
 import logging
 import math
 import signal
@@ -129,7 +130,6 @@ class PmuEmulator:
         await self.server.start()
         if self.options.record is not None:
             self._record = open(self.options.record, "wb")  # noqa: SIM115 - closed in close()
-            self._record.write(encode_frame(self.configs[2]))
         log.info("PMU stream IDCODE %d, %d frames/s, %s format, %s on %s:%d%s", self.settings.idcode,
                  self.settings.rate, self.settings.data_format, self.options.mode, self.options.host,
                  self.port, f", UDP to {self.server.udp_destination[0]}:{self.server.udp_destination[1]}"
@@ -220,6 +220,9 @@ class PmuEmulator:
         k0 = math.ceil((begin - soc0) * rate - 1e-9)
         self.stats.first_soc, self.stats.first_index = soc0, k0
         frame, stamp = self._stamp(k, sample, soc0, k0)
+        if self._record is not None:  # the configuration first, stamped with the first frame's time
+            self._record.write(encode_frame(dataclasses.replace(self.configs[2],
+                                                                time=frame_timestamp(soc0, k0, rate))))
         while not self._stopping and (n_frames is None or self.stats.frames_sent < n_frames):
             await self._wait_until(stamp)
             if self._stopping:

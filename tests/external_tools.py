@@ -68,15 +68,25 @@ def wait_until(what: str, probe: Callable[[], T | None], timeout: float, interva
         time.sleep(interval)
 
 
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except (ProcessLookupError, PermissionError):
+        return False
+    return True
+
+
 def stop_process(proc: subprocess.Popen, grace: float = 10.0) -> None:
-    """SIGINT, then SIGTERM, then SIGKILL to the process group of ``proc`` (a start_new_session child)."""
+    """SIGINT, then SIGTERM, then SIGKILL to the process group of ``proc`` (a start_new_session child), until
+    neither it nor anything it started in its group is left."""
     for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
-        if proc.poll() is not None:
+        if proc.poll() is not None and not _group_alive(proc.pid):
             return
         with contextlib.suppress(ProcessLookupError):
             os.killpg(proc.pid, sig)
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            proc.wait(timeout=wait)
+        deadline = time.monotonic() + wait
+        while time.monotonic() < deadline and (proc.poll() is None or _group_alive(proc.pid)):
+            time.sleep(0.1)
 
 
 def tail(path: Path, n: int = 30) -> str:

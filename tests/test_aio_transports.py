@@ -111,6 +111,13 @@ async def running(client: PdcClient):
             await task
 
 
+async def until_streaming(client: PdcClient, server: PmuServer, data_on: int = 1) -> None:
+    """The client says it streams *and* the server has processed its DATA_ON (the command is in flight
+    when the client's state changes)."""
+    await wait_until(lambda: client.state == "streaming", what="streaming")
+    await wait_until(lambda: server.stats.commands["DATA_ON"] >= data_on, what="DATA_ON at the server")
+
+
 def client_for(server: PmuServer, col: Collector, **kw) -> PdcClient:
     kw.setdefault("backoff_initial", 0.05)
     kw.setdefault("backoff_max", 0.2)
@@ -161,7 +168,7 @@ def test_tcp_client_configures_then_receives_data_with_its_config_and_receive_ti
             col = Collector()
             client = client_for(server, col)
             async with running(client):
-                await wait_until(lambda: client.state == "streaming", what="streaming")
+                await until_streaming(client, server)
                 assert client.config is not None and client.config.kind == 2
                 sent = [make_data(cfg, k) for k in range(20)]
                 t0 = time.time_ns()
@@ -191,7 +198,7 @@ def test_cfg3_is_requested_and_used_when_asked_for() -> None:
             col = Collector()
             client = client_for(server, col, config_kind=3)
             async with running(client):
-                await wait_until(lambda: client.state == "streaming", what="streaming")
+                await until_streaming(client, server)
                 assert client.config.kind == 3 and client.config.pmus[0].lat == pytest.approx(40.0)
                 frame, raw = make_data(cfg, 1)
                 server.publish(raw)
@@ -236,7 +243,8 @@ def test_several_clients_each_get_data_only_while_data_is_on() -> None:
             cols = [Collector() for _ in range(3)]
             clients = [client_for(server, c) for c in cols]
             async with running(clients[0]), running(clients[1]), running(clients[2]):
-                await wait_until(lambda: all(c.state == "streaming" for c in clients), what="3 streaming")
+                for c in clients:
+                    await until_streaming(c, server, data_on=3)
                 # a fourth connection that never turns data on gets nothing
                 reader, writer = await asyncio.open_connection(LOOP, server.port)
                 await wait_until(lambda: server.clients == 4, what="4 connections")
@@ -268,7 +276,7 @@ def test_malformed_commands_are_counted_and_nobody_else_notices() -> None:
             col = Collector()
             client = client_for(server, col)
             async with running(client):
-                await wait_until(lambda: client.state == "streaming", what="streaming")
+                await until_streaming(client, server)
                 reader, writer = await asyncio.open_connection(LOOP, server.port)
                 bad_crc = bytearray(command(Command.SEND_CFG2))
                 bad_crc[-1] ^= 0xFF
@@ -300,7 +308,7 @@ def test_slow_tcp_client_frames_are_dropped_without_delaying_the_others() -> Non
             col = Collector()
             client = client_for(server, col)
             async with running(client):
-                await wait_until(lambda: client.state == "streaming", what="streaming")
+                await until_streaming(client, server)
                 slow = socket.socket()
                 slow.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
                 slow.connect((LOOP, server.port))
@@ -351,7 +359,7 @@ def test_udp_client_requests_config_by_udp_and_receives_data() -> None:
             col = Collector()
             client = client_for(server, col, transport="udp", udp_port=0)
             async with running(client):
-                await wait_until(lambda: client.state == "streaming", what="streaming")
+                await until_streaming(client, server)
                 sent = [make_data(cfg, k) for k in range(10)]
                 for _, raw in sent:
                     assert server.publish(raw) == 1  # to the client that sent DATA_ON
@@ -374,7 +382,7 @@ def test_tcp_udp_split_commands_over_tcp_data_over_udp() -> None:
             col = Collector()
             client = client_for(server, col, transport="tcp-udp", udp_port=0)
             async with running(client):
-                await wait_until(lambda: client.state == "streaming", what="streaming")
+                await until_streaming(client, server)
                 server.udp_destination = (None, client.udp_port)  # the TCP client's address, this port
                 sent = [make_data(cfg, k) for k in range(10)]
                 for _, raw in sent:
@@ -402,15 +410,22 @@ def test_client_retries_a_refused_connection_then_reconnects_after_server_restar
         cfg = make_config()
         port = _free_port()
         col = Collector()
-        client = PdcClient(LOOP, port, idcode=STREAM_IDCODE, on_frame=col.on_frame, on_state=col.on_state,
-                           backoff_initial=0.05, backoff_max=0.2)
+        client = PdcClient(
+            LOOP,
+            port,
+            idcode=STREAM_IDCODE,
+            on_frame=col.on_frame,
+            on_state=col.on_state,
+            backoff_initial=0.05,
+            backoff_max=0.2,
+        )
         async with running(client):
             await wait_until(lambda: client.reconnects >= 2, what="retries of a refused connection")
             assert client.state in ("backoff", "connecting") and "streaming" not in col.states
             server = PmuServer(configs_for(cfg), port=port)
             await server.start()
             try:
-                await wait_until(lambda: client.state == "streaming", what="first connection")
+                await until_streaming(client, server)
                 server.publish(make_data(cfg, 1)[1])
                 await wait_until(lambda: len(col.frames) == 1, what="frame before restart")
             finally:
@@ -420,7 +435,7 @@ def test_client_retries_a_refused_connection_then_reconnects_after_server_restar
             server = PmuServer(configs_for(cfg), port=port)
             await server.start()
             try:
-                await wait_until(lambda: client.state == "streaming", what="reconnected")
+                await until_streaming(client, server)
                 server.publish(make_data(cfg, 2)[1])
                 await wait_until(lambda: len(col.frames) == 2, what="frame after restart")
             finally:
@@ -436,8 +451,13 @@ def test_backoff_doubles_up_to_its_cap() -> None:
     async def main() -> None:
         port = _free_port()
         details: list[str] = []
-        client = PdcClient(LOOP, port, on_state=lambda s, d: details.append(d) if s == "backoff" else None,
-                           backoff_initial=0.01, backoff_max=0.04)
+        client = PdcClient(
+            LOOP,
+            port,
+            on_state=lambda s, d: details.append(d) if s == "backoff" else None,
+            backoff_initial=0.01,
+            backoff_max=0.04,
+        )
         async with running(client):
             await wait_until(lambda: len(details) >= 5, what="5 backoffs")
         waits = [float(d.rsplit("retrying in ", 1)[1].split()[0]) for d in details[:5]]
@@ -459,7 +479,7 @@ def test_config_is_requested_again_when_stat_bit_10_announces_a_change() -> None
             col = Collector()
             client = client_for(server, col)
             async with running(client):
-                await wait_until(lambda: client.state == "streaming", what="streaming")
+                await until_streaming(client, server)
                 server.publish(make_data(old, 0)[1])
                 await wait_until(lambda: len(col.frames) == 1, what="first frame")
                 # the PMU announces the change (STAT bit 10) and then switches
@@ -487,7 +507,7 @@ def test_config_is_requested_again_when_data_stops_matching_it() -> None:
             col = Collector()
             client = client_for(server, col)
             async with running(client):
-                await wait_until(lambda: client.state == "streaming", what="streaming")
+                await until_streaming(client, server)
                 current["cfg"] = new  # changed without warning: frames no longer fit CFGCNT 5
                 server.publish(make_data(new, 1)[1])
                 await wait_until(lambda: client.config.pmus[0].cfgcnt == 6, what="new configuration")
@@ -508,7 +528,7 @@ def test_a_cfg1_with_a_new_cfgcnt_makes_the_client_ask_for_cfg2() -> None:
             col = Collector()
             client = client_for(server, col)
             async with running(client):
-                await wait_until(lambda: client.state == "streaming", what="streaming")
+                await until_streaming(client, server)
                 changed = ConfigFrame(1, *_rest(make_config(cfgcnt=9)))
                 for c in server._clients:  # the PMU sends a CFG-1 on its own
                     c.send(encode_frame(changed))
@@ -524,3 +544,53 @@ def test_server_rejects_unknown_mode_and_client_unknown_transport() -> None:
         PdcClient(transport="serial")
     with pytest.raises(ValueError, match="config_kind"):
         PdcClient(config_kind=1)
+
+
+def test_extended_command_reaches_on_command_and_a_failing_handler_costs_nothing() -> None:
+    async def main() -> None:
+        cfg = make_config()
+        seen: list[tuple[int, bytes]] = []
+
+        def on_command(frame: CommandFrame, peer) -> None:
+            seen.append((frame.command, frame.extended))
+            if frame.command == Command.EXTENDED:
+                raise RuntimeError("handler bug")
+
+        async with PmuServer(configs_for(cfg), port=0, on_command=on_command) as server:
+            col = Collector()
+            client = client_for(server, col)
+            async with running(client):
+                await until_streaming(client, server)
+                await client.send_command(Command.EXTENDED, b"\x01\x02\x03\x04")
+                await wait_until(lambda: server.stats.callback_errors == 1, what="handler called")
+                server.publish(make_data(cfg, 1)[1])
+                await wait_until(lambda: len(col.frames) == 1, what="a frame after the failure")
+        assert (Command.EXTENDED, b"\x01\x02\x03\x04") in seen
+        assert [c for c, _ in seen[:3]] == [Command.DATA_OFF, Command.SEND_CFG2, Command.DATA_ON]
+        assert client.reconnects == 0
+
+    run(main())
+
+
+def test_a_silent_connection_is_dropped_and_reconnected() -> None:
+    async def main() -> None:
+        cfg = make_config(rate=50)
+        async with PmuServer(configs_for(cfg), port=0) as server:
+            col = Collector()
+            client = client_for(server, col, idle_timeout=0.2)
+            async with running(client):
+                await until_streaming(client, server)
+                await wait_until(lambda: client.reconnects >= 1, what="idle reconnect")
+                await wait_until(lambda: client.state == "streaming", what="streaming again")
+        assert server.stats.clients_connected >= 2
+        assert col.states.count("streaming") >= 2
+
+    run(main())
+
+
+def test_send_command_without_a_connection_raises() -> None:
+    async def main() -> None:
+        with pytest.raises(ConnectionError):
+            await PdcClient(LOOP, 1).send_command(Command.DATA_ON)
+
+    run(main())

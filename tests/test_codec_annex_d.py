@@ -54,10 +54,20 @@ def test_cfg2_fields_match_table_d2(cfg2: ConfigFrame) -> None:
     (pmu,) = cfg2.pmus
     assert pmu.station == "Station A" and pmu.idcode == 7734
     f = pmu.format
-    assert (f.phasor_float, f.polar, f.freq_float, f.analog_float) == (False, False, False, True)  # FORMAT 0x0004
+    assert (f.phasor_float, f.polar, f.freq_float, f.analog_float) == (
+        False,
+        False,
+        False,
+        True,
+    )  # FORMAT 0x0004
     assert [c.name for c in pmu.phasors] == ["VA", "VB", "VC", "I1"]
     assert [c.current for c in pmu.phasors] == [False, False, False, True]
-    assert [c.scale for c in pmu.phasors] == [9.15527, 9.15527, 9.15527, 0.45776]  # PHUNIT 915527, 45776 x 1e-5
+    assert [c.scale for c in pmu.phasors] == [
+        9.15527,
+        9.15527,
+        9.15527,
+        0.45776,
+    ]  # PHUNIT 915527, 45776 x 1e-5
     assert [(c.name, c.kind, c.scale) for c in pmu.analogs] == [
         ("ANALOG1", 0, 1.0),  # single point-on-wave
         ("ANALOG2", 1, 1.0),  # RMS
@@ -73,7 +83,8 @@ def test_data_frame_values_match_table_d1(annex_d: dict[str, bytes], cfg2: Confi
     frame = decode_frame(annex_d["DATA"], cfg2)
     assert isinstance(frame, DataFrame)
     assert frame.idcode == 7734 and frame.version == 1
-    # SOC 0x44853600 = 2006-06-06 08:00:00 UTC. The standard's prose says 16,667 us (one frame at 60 Hz) but its hex
+    # SOC 0x44853600 = 2006-06-06 08:00:00 UTC. The standard's prose says 16,667 us (one frame at 60 Hz) but
+    # its hex
     # and its CRC encode 0x41B1 = 16,817: the bytes are authoritative.
     assert frame.time.soc == 1_149_580_800
     assert frame.time.fraction == 16_817

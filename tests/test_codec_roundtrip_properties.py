@@ -1,6 +1,7 @@
 """Property-based checks of the codec (hypothesis).
 
-- Random valid configurations (CFG-1/2/3, both SYNC versions, every FORMAT combination, several PMU blocks) round-trip
+- Random valid configurations (CFG-1/2/3, both SYNC versions, every FORMAT combination, several PMU blocks)
+round-trip
   byte-exactly and compare equal after decoding.
 - Random data frames, packed here by a small independent packer straight from raw wire values, decode to the
   engineering values the standard defines and re-encode to the same bytes.
@@ -29,6 +30,7 @@ from dse_stream.c37118 import (
     HeaderFrame,
     PhasorChannel,
     PmuConfig,
+    Stat,
     StreamDecoder,
     Timestamp,
     decode_frame,
@@ -49,9 +51,9 @@ def f32_range(lo: float, hi: float) -> st.SearchStrategy[float]:
     return st.floats(lo, hi, width=32)
 
 
-ascii16 = st.text(st.sampled_from("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789_-./ "), max_size=16).map(
-    lambda s: s.rstrip(" ")
-)  # CFG-1/2 names are space-padded: trailing spaces cannot survive, by design
+ascii16 = st.text(
+    st.sampled_from("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789_-./ "), max_size=16
+).map(lambda s: s.rstrip(" "))  # CFG-1/2 names are space-padded: trailing spaces cannot survive, by design
 utf8_name = st.text(max_size=12)
 timestamps = st.builds(
     Timestamp,
@@ -75,11 +77,13 @@ def pmu_configs(draw, kind: int, idcode: int) -> PmuConfig:
             ch = PhasorChannel(draw(name), draw(st.booleans()), draw(st.integers(1, 0xFFFFFF)) / 100_000)
         else:
             # A rotation of float rectangular phasors cannot be undone exactly in float32; CFG-3 devices send
-            # float phasors already scaled (Y = 1, theta = 0, the standard says), so it is only drawn for the others.
+            # float phasors already scaled (Y = 1, theta = 0, the standard says), so it is only drawn for the
+            # others.
             rotatable = not fmt.phasor_float or fmt.polar
             theta = draw(f32_range(-0.5, 0.5)) if rotatable else 0.0
             ch = PhasorChannel(
-                draw(name), draw(st.booleans()), draw(f32_range(2**-10, 2**10)), theta, draw(u16), draw(st.integers(0, 7)),
+                draw(name), draw(st.booleans()), draw(f32_range(2**-10, 2**10)), theta, draw(u16),
+                draw(st.integers(0, 7)),
                 draw(st.integers(0, 255)),
             )  # fmt: skip
         phasors.append(ch)
@@ -104,7 +108,8 @@ def pmu_configs(draw, kind: int, idcode: int) -> PmuConfig:
             grp_dly=draw(st.integers(-(2**31), 2**31 - 1)),
         )  # fmt: skip
     return PmuConfig(
-        draw(name), idcode, fmt, tuple(phasors), tuple(analogs), tuple(digitals), draw(st.sampled_from([50.0, 60.0])),
+        draw(name), idcode, fmt, tuple(phasors), tuple(analogs), tuple(digitals),
+        draw(st.sampled_from([50.0, 60.0])),
         draw(u16), **extras,
     )  # fmt: skip
 
@@ -114,11 +119,17 @@ def configs(draw, kinds=(1, 2, 3)) -> ConfigFrame:
     kind = draw(st.sampled_from(kinds))
     n = draw(st.integers(1, 3))
     ids = draw(st.lists(st.integers(0, 0xFFFF), min_size=n, max_size=n, unique=True))
-    time_base = draw(st.sampled_from([1_000_000, 16_777_215, 1])) if draw(st.booleans()) else draw(st.integers(1, 2**24 - 1))
+    time_base = (
+        draw(st.sampled_from([1_000_000, 16_777_215, 1]))
+        if draw(st.booleans())
+        else draw(st.integers(1, 2**24 - 1))
+    )
     return ConfigFrame(
         kind,
         draw(st.integers(0, 0xFFFF)),
-        draw(timestamps).with_time_base(time_base),  # a configuration's own time stamp counts in its TIME_BASE
+        draw(timestamps).with_time_base(
+            time_base
+        ),  # a configuration's own time stamp counts in its TIME_BASE
         time_base,
         draw(st.integers(-32768, 32767)),
         tuple(draw(pmu_configs(kind, i)) for i in ids),
@@ -126,7 +137,8 @@ def configs(draw, kinds=(1, 2, 3)) -> ConfigFrame:
     )
 
 
-# ----------------------------------------------------------------------------------- an independent raw packer
+# ----------------------------------------------------------------------------------- an independent raw
+# packer
 
 
 @st.composite
@@ -140,7 +152,11 @@ def raw_block(draw, p: PmuConfig, kind: int) -> list[tuple[str, float | int]]:
             out += [("f", draw(f32)), ("f", draw(f32))]
         elif f.phasor_float:  # polar float: magnitude > 0, angle inside (-pi, pi) after the offset
             mag = draw(f32_range(2**-10, 2**20))
-            ang = draw(f32_range(2**-10, 2.5)) * draw(st.sampled_from([1, -1])) if rotated else draw(f32_range(-3.140625, 3.140625))
+            ang = (
+                draw(f32_range(2**-10, 2.5)) * draw(st.sampled_from([1, -1]))
+                if rotated
+                else draw(f32_range(-3.140625, 3.140625))
+            )
             out += [("f", mag), ("f", ang)]
         elif not f.polar:
             if draw(st.integers(0, 9)) == 0:
@@ -164,7 +180,9 @@ def pack_raw(cfg: ConfigFrame, time: Timestamp, version: int, blocks: list) -> b
     fields = [v for b in blocks for v in b]
     layout = ">BBHHII" + "".join(c for c, _ in fields)
     size = struct.calcsize(layout) + 2
-    body = struct.pack(layout, 0xAA, version, size, cfg.idcode, time.soc, time.fracsec, *(v for _, v in fields))
+    body = struct.pack(
+        layout, 0xAA, version, size, cfg.idcode, time.soc, time.fracsec, *(v for _, v in fields)
+    )
     return body + struct.pack(">H", crc_hqx(body, 0xFFFF))
 
 
@@ -223,7 +241,8 @@ def expected_values(p: PmuConfig, kind: int, raw: list) -> tuple:
     return vals[0], phasors, fr, rocof, analogs, vals[i:]
 
 
-# --------------------------------------------------------------------------------------------------- properties
+# ---------------------------------------------------------------------------------------------------
+# properties
 
 
 @SETTINGS
@@ -252,7 +271,11 @@ def test_data_frames_decode_to_engineering_units_and_reencode_byte_exact(case) -
     cfg, data, blocks, time = case
     frame = decode_frame(data, cfg)
     assert isinstance(frame, DataFrame)
-    assert (frame.time.soc, frame.time.fraction, frame.time.quality) == (time.soc, time.fraction, time.quality)
+    assert (frame.time.soc, frame.time.fraction, frame.time.quality) == (
+        time.soc,
+        time.fraction,
+        time.quality,
+    )
     assert (frame.time.leap_direction, frame.time.leap_occurred, frame.time.leap_pending) == (
         time.leap_direction, time.leap_occurred, time.leap_pending,
     )  # fmt: skip
@@ -275,7 +298,13 @@ def test_header_frames_round_trip(idcode: int, time: Timestamp, text: str, versi
 
 
 @SETTINGS
-@given(st.integers(0, 0xFFFF), timestamps, st.integers(0, 0xFFFF), st.binary(max_size=64), st.sampled_from([1, 2]))
+@given(
+    st.integers(0, 0xFFFF),
+    timestamps,
+    st.integers(0, 0xFFFF),
+    st.binary(max_size=64),
+    st.sampled_from([1, 2]),
+)
 def test_command_frames_round_trip(idcode: int, time: Timestamp, cmd: int, ext: bytes, version: int) -> None:
     frame = CommandFrame(idcode, time, cmd, ext if cmd == 8 else b"", version)
     data = encode_frame(frame)
@@ -326,3 +355,35 @@ def test_junk_with_valid_header_and_crc_raises_only_codec_errors(junk: bytes, b1
     dec = StreamDecoder()
     dec.feed(frame + junk)
     dec.finish()
+
+
+STAT_FIELDS = st.fixed_dictionaries(
+    {
+        "data_error": st.integers(0, 3),
+        "sync_error": st.booleans(),
+        "sorting": st.booleans(),
+        "trigger": st.booleans(),
+        "config_change": st.booleans(),
+        "data_modified": st.booleans(),
+        "time_quality": st.integers(0, 7),
+        "unlocked_time": st.integers(0, 3),
+        "trigger_reason": st.integers(0, 15),
+    }
+)
+
+
+@SETTINGS
+@given(STAT_FIELDS)
+def test_stat_fields_built_by_keyword_read_back(fields: dict) -> None:
+    stat = Stat(**fields)
+    assert {name: getattr(stat, name) for name in fields} == fields
+    assert Stat(int(stat)) == stat and 0 <= stat <= 0xFFFF
+    assert stat.synced is not fields["sync_error"]
+
+
+@SETTINGS
+@given(st.integers(0, 2**32 - 1), st.floats(0, 1, exclude_max=True), st.integers(1, 2**24 - 1))
+def test_timestamp_from_seconds_rounds_to_the_nearest_count(soc: int, frac: float, time_base: int) -> None:
+    t = Timestamp.from_seconds(soc + frac, time_base)
+    assert 0 <= t.fraction < time_base
+    assert abs(t.seconds - (soc + frac)) <= 0.5 / time_base + 1e-6  # float rounding of soc + frac

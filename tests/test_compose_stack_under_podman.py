@@ -48,7 +48,7 @@ default_ulimits = ["nofile=1024:1024", "nproc=1024:1024"]
 runtime = "runc"
 """
 CONTEXT_FILES = ("Dockerfile", ".dockerignore", "docker-compose.yml", "prometheus.yml", "pyproject.toml",
-                 "README.md", "dse_stream", "pmu_emulator")
+                 "README.md", "deploy", "dse_stream", "pmu_emulator")
 REQUIRED_TOOLS = {
     "podman": "podman",
     "runc": "runc",
@@ -230,7 +230,7 @@ def test_compose_stack_comes_up_and_frames_flow_from_the_emulator_container(tmp_
         "VIEWER_GRPC_PORT": str(grpc_port),
         "EMULATOR_PORT": str(emu_port),
     }
-    for var in ("DSE_PMU", "DSE_TRANSPORT", "DSE_IDCODE", "DSE_NOISE", "DSE_RERUN_GRPC"):
+    for var in ("DSE_PMU", "DSE_TRANSPORT", "DSE_IDCODE", "DSE_NOISE", "DSE_CONFIG"):
         cenv.pop(var, None)  # the defaults: the estimator reads the emulator container
     compose = ["docker-compose", "-f", str(ctx / "docker-compose.yml")]
     started = False

@@ -26,9 +26,9 @@ from dse_stream.c37118 import (
     PmuData,
     Stat,
     Timestamp,
+    decode_cmd,
     encode_frame,
 )
-from dse_stream.c37118 import decode_cmd
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -83,7 +83,7 @@ def test_help_explains_every_option() -> None:
 
 
 def test_raw_stream_gives_frames_and_an_error_at_the_byte_offset_of_the_junk(tmp_path: Path) -> None:
-    cfg_bytes, d0, d1 = encode_frame(CFG), _data(0), _data(1, stat=Stat(data_error=2, trigger=True).real)
+    cfg_bytes, d0, d1 = encode_frame(CFG), _data(0), _data(1, stat=int(Stat(data_error=2, trigger=True)))
     junk = b"\x01\x02junk"
     path = tmp_path / "stream.bin"
     path.write_bytes(cfg_bytes + d0 + junk + d1 + d0[:10])
@@ -105,8 +105,12 @@ def test_raw_stream_gives_frames_and_an_error_at_the_byte_offset_of_the_junk(tmp
 
     assert first["idcode"] == 1 and first["soc"] == 1_700_000_001 and first["time_base"] == 1_000_000
     assert first["time"] == pytest.approx(1_700_000_001.0)
-    assert first["time_quality"] == {"code": 0, "leap_direction": False, "leap_occurred": False,
-                                     "leap_pending": False}
+    assert first["time_quality"] == {
+        "code": 0,
+        "leap_direction": False,
+        "leap_occurred": False,
+        "leap_pending": False,
+    }
     block = first["pmus"][0]
     assert block["station"] == "GEN2"
     assert block["phasors"] == [pytest.approx([100.0, 5.0]), pytest.approx([20.0, -1.0])]
@@ -155,8 +159,13 @@ def test_tcp_udp_split_capture_decodes_udp_data_with_the_tcp_configuration(tmp_p
     cmd = encode_frame(CommandFrame(1, Timestamp.from_seconds(1_700_000_000.0), Command.SEND_CFG2))
     cfg = encode_frame(CFG)
     packets = [
-        _ip(dpkt.tcp.TCP(sport=50000, dport=4712, seq=100, flags=dpkt.tcp.TH_ACK, data=cmd), 6,
-            "10.0.0.1", "10.0.0.2"),
+        _ip(dpkt.tcp.TCP(sport=4712, dport=50000, seq=999, flags=dpkt.tcp.TH_SYN | dpkt.tcp.TH_ACK), 6),
+        _ip(
+            dpkt.tcp.TCP(sport=50000, dport=4712, seq=100, flags=dpkt.tcp.TH_ACK, data=cmd),
+            6,
+            "10.0.0.1",
+            "10.0.0.2",
+        ),
         # the CFG-2 in two segments, the second one first
         _ip(dpkt.tcp.TCP(sport=4712, dport=50000, seq=1000 + 40, flags=dpkt.tcp.TH_ACK, data=cfg[40:]), 6),
         _ip(dpkt.tcp.TCP(sport=4712, dport=50000, seq=1000, flags=dpkt.tcp.TH_ACK, data=cfg[:40]), 6),
@@ -168,10 +177,16 @@ def test_tcp_udp_split_capture_decodes_udp_data_with_the_tcp_configuration(tmp_p
     code, objs, err = decode("--summary", str(path))
     assert code == 0
     assert [o["type"] for o in objs] == ["cmd", "cfg2", "data", "data", "data", "error"]
-    assert objs[0]["name"] == "SEND_CFG2" and objs[0]["source"]["packet"] == 1
-    assert objs[1]["source"] == {"flow": "tcp 10.0.0.2:4712 > 10.0.0.1:50000", "offset": 0, "packet": 2,
-                                 "capture_time": pytest.approx(1_700_000_000.01)}
-    assert [o["source"]["packet"] for o in objs[2:]] == [4, 5, 6, 7]
+    assert objs[0]["name"] == "SEND_CFG2" and objs[0]["source"]["packet"] == 2
+    # a frame is attributed to the packet its last byte arrived in: packet 3, although it can only be
+    # decoded once its first segment (packet 4, out of order) fills the hole
+    assert objs[1]["source"] == {
+        "flow": "tcp 10.0.0.2:4712 > 10.0.0.1:50000",
+        "offset": 0,
+        "packet": 3,
+        "capture_time": pytest.approx(1_700_000_000.02),
+    }
+    assert [o["source"]["packet"] for o in objs[2:]] == [5, 6, 7, 8]
     assert objs[2]["source"]["flow"] == "udp 10.0.0.2:4713 > 10.0.0.1:4713"
     assert objs[-1]["error"]["kind"] in ("truncated", "crc_mismatch", "frame_size_out_of_range")
     summary = json.loads(err)
@@ -201,3 +216,24 @@ def test_real_capture_through_the_dse_stream_command_line(captures_dir: Path, ca
     assert data["idcode"] == 241 and len(data["pmus"][0]["phasors"]) == 4
     assert data["pmus"][0]["freq"] == 50.0 and data["pmus"][0]["stat"]["trigger"] is True
     assert data["source"]["flow"] == "tcp 192.168.0.241:4712 > 192.168.0.20:36835"
+
+
+def test_segment_missing_from_a_capture_costs_only_the_frame_it_cut(tmp_path: Path) -> None:
+    stream = encode_frame(CFG) + b"".join(_data(k) for k in range(4))
+    size = len(_data(0))
+    start = len(encode_frame(CFG))
+    hole = (start + size + 10, start + size + 20)  # 10 bytes out of the second data frame
+
+    def seg(a: int, b: int) -> bytes:
+        tcp = dpkt.tcp.TCP(sport=4712, dport=50000, seq=1000 + a, flags=dpkt.tcp.TH_ACK, data=stream[a:b])
+        return _ip(tcp, 6)
+
+    syn = _ip(dpkt.tcp.TCP(sport=4712, dport=50000, seq=999, flags=dpkt.tcp.TH_SYN | dpkt.tcp.TH_ACK), 6)
+    path = tmp_path / "gap.pcap"
+    _pcap(path, [syn, seg(0, hole[0]), seg(hole[1], len(stream))])
+    code, objs, _ = decode(str(path))
+    assert code == 0
+    assert [o["type"] for o in objs] == ["cfg2", "data", "error", "data", "data"]
+    assert objs[2]["error"]["kind"] == "crc_mismatch"  # the cut frame glued to the bytes after the hole
+    assert [o["pmus"][0]["digitals"] for o in objs if o["type"] == "data"] == [[0x0101]] * 3
+    assert [round((o["time"] - 1_700_000_001) * 30) for o in objs if o["type"] == "data"] == [0, 2, 3]

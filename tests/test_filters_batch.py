@@ -25,7 +25,7 @@ def _setup():
     return x0, u, z
 
 
-@pytest.mark.parametrize("name", ["ukf", "gsukf", "enkf"])
+@pytest.mark.parametrize("name", ["ukf", "gsukf", "hukf", "enkf"])
 def test_batch_equals_single_filters(name):
     x0, u, z = _setup()
     opts = {"mixture": noise_preset("paper")} if name == "gsukf" else {}

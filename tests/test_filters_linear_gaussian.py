@@ -127,3 +127,32 @@ def test_enkf_mean_error_shrinks_as_one_over_sqrt_n():
     errs = [_enkf_mean_error(N, zs, km, runs=16)[0] for N in Ns]
     slope = np.polyfit(np.log(Ns), np.log(errs), 1)[0]
     assert -0.65 < slope < -0.35, (errs, slope)
+
+
+def test_enkf_with_perturbations_drawn_from_the_noise_model_agrees_with_kalman():
+    # a one-component "mixture" equal to R: the mixture path must give the Gaussian answer
+    zs = simulate(100, 5)
+    km, kc = kalman(zs)
+    noise = MeasurementNoise((GaussianMixture([1.0], [0.0], [R[0, 0]]),
+                              GaussianMixture([1.0], [0.0], [R[1, 1]])))
+    runs, N = 20, 400
+    f = EnsembleKalmanFilter(LinearModel(F, H), np.tile(X0, (runs, 1)), P0, Q, None, members=N,
+                             perturbation="mixture", noise=noise, seed=9)
+    errs = []
+    for z, k in zip(zs, km, strict=True):
+        f.predict(None, 1 / 60)
+        f.update(np.tile(z, (runs, 1)), None)
+        errs.append(f.mean - k)
+    scale = np.sqrt(np.mean(np.trace(kc, axis1=1, axis2=2)) / 4 / N)
+    assert np.sqrt(np.mean(np.square(errs))) < 3 * scale
+    np.testing.assert_allclose(f.cov.mean(axis=0), kc[-1], rtol=0.25, atol=2e-3)
+
+
+def test_enkf_inflation_widens_the_ensemble():
+    zs = simulate(50, 6)
+    spread = {}
+    for infl in (1.0, 1.05):
+        f = EnsembleKalmanFilter(LinearModel(F, H), X0, P0, Q, R, members=200, inflation=infl, seed=1)
+        run(f, zs)
+        spread[infl] = np.trace(f.cov)
+    assert spread[1.05] > 1.2 * spread[1.0]

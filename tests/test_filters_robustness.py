@@ -17,7 +17,7 @@ Z0 = outputs(X0, 1.025, TH, GEN2)
 P0 = np.diag([1e-3, 1e-6, 1e-4, 1e-4])
 Q = np.diag([1e-8, 1e-10, 1e-8, 1e-8])
 R = np.diag([1.9e-4, 1.9e-4])
-NAMES = ["ukf", "enkf", "gsukf"]
+NAMES = ["ukf", "enkf", "gsukf", "hukf"]
 
 
 def make(name, **kw):
@@ -98,7 +98,7 @@ def test_bad_time_step_skips_the_prediction(name, dt):
     assert np.all(np.isfinite(f.mean))
 
 
-@pytest.mark.parametrize("name", ["ukf", "gsukf"])
+@pytest.mark.parametrize("name", ["ukf", "gsukf", "hukf"])
 def test_indefinite_covariance_is_repaired(name):
     f = make(name)
     settle(f)
@@ -156,3 +156,31 @@ def test_bad_shapes_and_arguments_raise_clear_errors():
         make_filter("ukf", GEN2, X0, P0, Q, -R)
     with pytest.raises(ValueError, match="x0 holds a non-finite"):
         make_filter("ukf", GEN2, X0 * np.nan, P0, Q, R)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_singular_q_and_r_are_accepted(name):
+    # a channel without noise and a state without process noise are legitimate configurations
+    f = make_filter(name, GEN2, X0, P0, np.diag([0.0, 1e-10, 0.0, 1e-8]), np.diag([1.9e-4, 0.0]),
+                    **({"mixture": noise_preset("paper")} if name == "gsukf" else {}))
+    settle(f, 30)
+    assert np.all(np.isfinite(f.mean)) and f.health.counts["resets"] == 0
+
+
+def test_wrong_inputs_raise_a_clear_error_instead_of_reading_garbage():
+    f = make("ukf")
+    with pytest.raises(ValueError, match=r"inputs u must be 4 values"):
+        f.predict((TM, EFD, 1.0), 1 / 60)
+    batch = make_filter("ukf", GEN2, np.tile(X0, (3, 1)), P0, Q, R)
+    with pytest.raises(ValueError, match=r"each a scalar or of shape \(3,\)"):
+        batch.predict(Inputs(TM, EFD, np.ones(2), TH), 1 / 60)
+    batch.predict(Inputs(TM, EFD, np.full(3, 1.025), TH), 1 / 60)  # scalars broadcast over the batch
+    assert batch.health.ok.all()
+
+
+def test_reset_restarts_from_x0():
+    f = make("enkf")
+    settle(f)
+    f.reset(X0)
+    np.testing.assert_allclose(f.mean, X0, atol=0.01)
+    assert f.health.counts["updates"] == 60  # counters survive a reset

@@ -33,18 +33,18 @@ def test_quick_run_writes_valid_json_with_intervals_around_positive_mses(quick_r
     data = json.loads((run_dir / "results.json").read_text())
     assert data["config"]["runs"] == 3
     for window in ("all", "before", "during", "after"):
-        for flt in ("ukf", "enkf", "gsukf"):
+        for flt in ("ukf", "enkf", "gsukf", "hukf"):
             for state in ("delta", "omega", "eq1", "ed1"):
                 m = data["mse"][window][flt][state]
                 assert m["mean"] > 0
                 assert m["ci_low"] <= m["mean"] <= m["ci_high"]
                 assert m["bootstrap_low"] <= m["mean"] <= m["bootstrap_high"]
                 assert m["n"] == 3
-    for pair in ("ukf-enkf", "ukf-gsukf", "enkf-gsukf"):
+    for pair in ("ukf-enkf", "ukf-gsukf", "enkf-gsukf", "ukf-hukf", "gsukf-hukf"):
         d = data["paired"]["all"][pair]["eq1"]
         assert d["ci_low"] <= d["mean_diff"] <= d["ci_high"]
         assert 0.0 <= d["p_value"] <= 1.0 and d["p_holm"] >= d["p_value"]
-    for flt in ("ukf", "enkf", "gsukf"):
+    for flt in ("ukf", "enkf", "gsukf", "hukf"):
         t = data["timing"][flt]
         assert 0 < t["median_us"] <= t["p99_us"]
         assert t["steps"] == 3 * (data["truth"]["frames"] - 1)
@@ -90,3 +90,12 @@ def test_json_has_no_nan_or_infinity(quick_run):
             assert math.isfinite(o)
 
     walk(json.loads((run_dir / "results.json").read_text(), parse_constant=lambda c: float("nan")))
+
+
+def test_the_computed_findings_agree_with_the_paired_tests(quick_run):
+    run_dir, _ = quick_run
+    data = json.loads((run_dir / "results.json").read_text())
+    pairs = data["paired"]["all"]["ukf-enkf"]
+    enkf_lower = sum(1 for d in pairs.values() if d["significant"] and d["mean_diff"] > 0)
+    report = (run_dir / "report.md").read_text()
+    assert f"EnKF significantly lower on {enkf_lower} of 4 states" in report

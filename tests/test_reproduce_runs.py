@@ -41,7 +41,7 @@ def test_identical_filters_on_the_same_noise_give_exactly_zero_paired_difference
         Windows(truth.event_time),
         "twins",
     )
-    for name in ("ukf", "enkf", "gsukf"):
+    for name in ("ukf", "enkf", "gsukf", "hukf"):
         a = np.array([r.mse["all"][2] for r in cell.runs[name]])
         b = np.array([r.mse["all"][2] for r in cell.runs[f"{name}_twin"]])
         d = paired_difference(a, b)

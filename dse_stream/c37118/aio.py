@@ -99,6 +99,10 @@ class ServerStats:
     """Commands addressed to another IDCODE (ignored when `strict_idcode`)."""
     config_unavailable: int = 0
     """Requests for a configuration kind (or header) this server has none of."""
+    callback_errors: int = 0
+    """Exceptions raised by `on_command` (logged, otherwise ignored)."""
+    encode_errors: int = 0
+    """Answers that could not be sent because the configuration or header given cannot be encoded."""
 
 
 class _ServerClient(asyncio.Protocol):
@@ -346,14 +350,23 @@ class PmuServer:
             log.debug("command for IDCODE %d from %s ignored (stream IDCODE %d)", item.idcode, peer, idcode)
             return
         self.stats.commands[_command_name(item.command)] += 1
-        reply = self._reply(item, peer, client)
+        try:
+            reply = self._reply(item, peer, client)
+        except C37118Error as err:  # a configuration or header the owner gave that cannot be encoded
+            self.stats.encode_errors += 1
+            log.error("cannot answer %s from %s: %s", _command_name(item.command), peer, err)
+            reply = []
         for frame in reply:
             if client is not None:
                 client.send(frame)
             else:
                 self._send_udp(frame, peer, data=False)
         if self.on_command is not None:
-            self.on_command(item, peer)
+            try:
+                self.on_command(item, peer)
+            except Exception:  # the owner's bug must not cost the client its connection
+                self.stats.callback_errors += 1
+                log.exception("on_command callback failed for %s from %s", _command_name(item.command), peer)
 
     def _reply(self, cmd: CommandFrame, peer: Peer, client: _ServerClient | None) -> list[bytes]:
         code = cmd.command

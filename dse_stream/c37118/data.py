@@ -97,8 +97,8 @@ class _Gen:
                         e = f"_complex({a}, {b})"
                         if th != 0.0:
                             e += "*" + self.const(cmath.rect(y, th))
-                        elif y != 1.0:  # a real factor: no cross terms (inf * 0 would make NaN)
-                            e += f"*{_fmt(y)}"
+                        elif y != 1.0:  # real factor, part by part (complex * float makes inf * 0 = NaN)
+                            e = f"_complex({a}*{_fmt(y)}, {b}*{_fmt(y)})"
                         ph_exprs.append(e)
                 else:
                     sc = c.scale
@@ -213,12 +213,13 @@ class _Gen:
                     else:
                         if th != 0.0:
                             lines.append(f"    z = {v}/{self.const(cmath.rect(y, th))}")
-                        elif y != 1.0:
-                            lines.append(f"    z = {v}/{_fmt(y)}")
+                            lines.append(f"    x{k}_{i} = z.real")
+                            lines.append(f"    y{k}_{i} = z.imag")
                         else:
                             lines.append(f"    z = {v}")
-                        lines.append(f"    x{k}_{i} = z.real")
-                        lines.append(f"    y{k}_{i} = z.imag")
+                            div = "" if y == 1.0 else f"/{_fmt(y)}"
+                            lines.append(f"    x{k}_{i} = z.real{div}")
+                            lines.append(f"    y{k}_{i} = z.imag{div}")
                 else:
                     sc = c.scale
                     th = c.angle_offset if cfg3 else 0.0
@@ -234,11 +235,13 @@ class _Gen:
                     else:
                         if th:
                             lines.append(f"    z = {v}/{self.const(cmath.rect(sc, th))}")
+                            re_, im_ = "z.real", "z.imag"
                         else:
-                            lines.append(f"    z = {v}/{_fmt(sc)}")
-                        lines.append("    x = z.real")
+                            lines.append(f"    z = {v}")
+                            re_, im_ = f"z.real/{_fmt(sc)}", f"z.imag/{_fmt(sc)}"
+                        lines.append(f"    x = {re_}")
                         lines.append(f"    x{k}_{i} = _round(x) if x == x else -32768")
-                        lines.append("    x = z.imag")
+                        lines.append(f"    x = {im_}")
                         lines.append(f"    y{k}_{i} = _round(x) if x == x else -32768")
                 args += [f"x{k}_{i}", f"y{k}_{i}"]
             if f.freq_float:

@@ -45,7 +45,8 @@ retransmissions and overlaps dropped) and each UDP datagram is one frame, on any
 Every object has "type" (data, cfg1, cfg2, cfg3, header, cmd or error), "idcode", "time" (UNIX
 seconds, float), "soc", "fraction" and "time_base" (time = soc + fraction / time_base), "time_quality"
 (the FRACSEC time-quality code and the leap-second flags as the standard defines them: leap_direction
-true = the pending leap second is deleted) and "source" (flow, packet number and capture time).
+true = the pending leap second is deleted) and "source" (the flow, the frame's byte offset in that
+flow's reassembled stream, and the packet number and capture time of the packet it ended in).
 Data frames add "pmus": per PMU block its "station", "idcode", "stat" (the raw word and every field),
 "phasors" as [re, im] in volts / amperes, "freq" (Hz), "rocof" (Hz/s), "analogs" (scaled) and
 "digitals" (16-bit words). Configuration frames add "time_base", "data_rate" and per PMU block the
@@ -297,6 +298,8 @@ class CaptureDecoder:
                 one = decoder.decode(chunk.data, 0)
                 items: list[tuple[int, Any]] = [] if one is None else [(0, one)]
             else:
+                # Bytes missing from the capture (chunk.gap) are not marked to the decoder: the frame
+                # they cut fails its CRC and the decoder resynchronises, one error for one lost frame.
                 items = decoder.feed_with_offsets(chunk.data)
             for offset, item in items:
                 config = None

@@ -75,8 +75,12 @@ class ConfigMismatch(C37118Error):
     kind = "config_mismatch"
 
 
-class UnknownIdcode(C37118Error):
-    """A frame carries an IDCODE the decoder was not told about."""
+class UnknownIdcode(C37118Error, KeyError):
+    """A frame (or a lookup) names an IDCODE no known configuration has, while configurations of other IDCODEs
+    are known. (Also a KeyError, for ``ConfigFrame.pmu``.)"""
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return C37118Error.__str__(self)
 
     kind = "unknown_idcode"
 

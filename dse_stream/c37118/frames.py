@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Any
 
-from .errors import InvalidField
+from .errors import InvalidField, UnknownIdcode
 
 MAX_FRAME_SIZE = 65_535
 """FRAMESIZE is a 16-bit field; no frame is larger."""
@@ -379,18 +379,18 @@ class ConfigFrame:
         return (FrameType.CFG1, FrameType.CFG2, FrameType.CFG3)[self.kind - 1]
 
     def pmu(self, idcode: int) -> PmuConfig:
-        """The PMU block with this IDCODE (KeyError if none)."""
-        for p in self.pmus:
-            if p.idcode == idcode:
-                return p
-        raise KeyError(f"no PMU block with IDCODE {idcode} in this configuration")
+        """The PMU block with this IDCODE (``UnknownIdcode``, a KeyError, if none)."""
+        return self.pmus[self.pmu_index(idcode)]
 
     def pmu_index(self, idcode: int) -> int:
-        """Position of the PMU block with this IDCODE in the data frame (KeyError if none)."""
+        """Position of the PMU block with this IDCODE in the data frame (``UnknownIdcode`` if none)."""
         for i, p in enumerate(self.pmus):
             if p.idcode == idcode:
                 return i
-        raise KeyError(f"no PMU block with IDCODE {idcode} in this configuration")
+        raise UnknownIdcode(
+            f"no PMU block with IDCODE {idcode} in the configuration of stream {self.idcode} "
+            f"(blocks: {', '.join(str(p.idcode) for p in self.pmus)})"
+        )
 
 
 # ------------------------------------------------------------------------------------------------- data,
@@ -476,7 +476,14 @@ class Cfg3Fragment:
 
 Frame = DataFrame | ConfigFrame | HeaderFrame | CommandFrame | Cfg3Fragment
 
-_CODEC_NAMES = ("encode_frame", "decode_frame", "peek_header", "DataFrameCodec", "encode_cfg3_fragments")
+_CODEC_NAMES = {
+    "encode_frame": "codec",
+    "decode_frame": "codec",
+    "peek_header": "codec",
+    "DataFrameCodec": "data",
+    "encode_cfg3_fragments": "config",
+    "reassemble_cfg3": "config",
+}
 
 
 def __getattr__(name: str) -> Any:
@@ -484,7 +491,7 @@ def __getattr__(name: str) -> Any:
     # works
     # without a circular import.
     if name in _CODEC_NAMES:
-        from . import codec
+        import importlib
 
-        return getattr(codec, name)
+        return getattr(importlib.import_module(f"{__package__}.{_CODEC_NAMES[name]}"), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

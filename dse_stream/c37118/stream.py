@@ -25,6 +25,7 @@ from .errors import (
     MissingConfig,
     Truncated,
     UnknownFrameType,
+    UnknownIdcode,
 )
 from .frames import (
     DEFAULT_TIME_BASE,
@@ -99,8 +100,19 @@ class FrameReader:
         self, chunk: bytes | bytearray | memoryview
     ) -> list[tuple[int, bytes | C37118Error]]:
         """As ``feed``, with the stream offset of each frame or error."""
+        self._buf += chunk
+        return self._scan(eof=False)
+
+    def finish(self) -> list[tuple[int, bytes | C37118Error]]:
+        """End of stream: what is left becomes frames (found behind a false start that can never complete)
+        and errors (a frame cut short is ``Truncated``), with their offsets. The reader can then take a new
+        stream."""
+        out = self._scan(eof=True)
+        self._lost = False
+        return out
+
+    def _scan(self, eof: bool) -> list[tuple[int, bytes | C37118Error]]:
         buf = self._buf
-        buf += chunk
         out: list[tuple[int, bytes | C37118Error]] = []
         n = len(buf)
         pos = 0
@@ -119,56 +131,48 @@ class FrameReader:
                 j = buf.find(SYNC_BYTE, pos + 1)
                 pos = n if j < 0 else j
                 continue
+            err: C37118Error
             if n - pos < 4:
-                break
-            b1 = buf[pos + 1]
-            err: C37118Error | None = None
-            size = (buf[pos + 2] << 8) | buf[pos + 3]
-            if b1 & 0x80:
-                err = BadSync(f"SYNC second byte 0x{b1:02X} has the reserved bit 7 set")
-            elif (b1 & 0x0F) not in (1, 2):
-                err = BadVersion(
-                    f"SYNC version {b1 & 0x0F} (byte 0x{b1:02X}); only 1 (2005) and 2 (2011) exist"
-                )
-            elif (b1 >> 4) > 5:
-                err = UnknownFrameType(f"SYNC frame type {b1 >> 4} (byte 0x{b1:02X}) is not defined")
-            elif not MIN_FRAME_SIZE <= size <= limit:
-                err = FrameSizeOutOfRange(f"FRAMESIZE {size} outside {MIN_FRAME_SIZE}..{limit}")
-            if err is None:
-                if n - pos < size:
+                if not eof:
                     break
-                end = pos + size
-                chk = (buf[end - 2] << 8) | buf[end - 1]
-                frame = bytes(buf[pos:end])
-                calc = crc_hqx(frame[:-2], 0xFFFF)
-                if chk == calc:
-                    out.append((self._base + pos, frame))
-                    self.frames += 1
-                    self._lost = False
-                    pos = end
-                    continue
-                err = CrcMismatch(
-                    f"CHK 0x{chk:04X} != CRC-CCITT 0x{calc:04X} of a {size}-byte frame "
-                    f"(type {(b1 >> 4) & 7}): corrupt, or truncated and followed by other bytes"
-                )
+                err = Truncated(f"stream ended {n - pos} byte(s) into a frame header")
+            else:
+                b1 = buf[pos + 1]
+                size = (buf[pos + 2] << 8) | buf[pos + 3]
+                if b1 & 0x80:
+                    err = BadSync(f"SYNC second byte 0x{b1:02X} has the reserved bit 7 set")
+                elif (b1 & 0x0F) not in (1, 2):
+                    err = BadVersion(
+                        f"SYNC version {b1 & 0x0F} (byte 0x{b1:02X}); only 1 (2005) and 2 (2011) exist"
+                    )
+                elif (b1 >> 4) > 5:
+                    err = UnknownFrameType(f"SYNC frame type {b1 >> 4} (byte 0x{b1:02X}) is not defined")
+                elif not MIN_FRAME_SIZE <= size <= limit:
+                    err = FrameSizeOutOfRange(f"FRAMESIZE {size} outside {MIN_FRAME_SIZE}..{limit}")
+                elif n - pos < size:
+                    if not eof:
+                        break
+                    err = Truncated(f"stream ended inside a frame: {n - pos} of its {size} bytes")
+                else:
+                    end = pos + size
+                    frame = bytes(buf[pos:end])
+                    if not crc_hqx(frame, 0xFFFF):  # the CRC of a frame followed by its right CHK is 0
+                        out.append((self._base + pos, frame))
+                        self.frames += 1
+                        self._lost = False
+                        pos = end
+                        continue
+                    chk = (frame[-2] << 8) | frame[-1]
+                    err = CrcMismatch(
+                        f"CHK 0x{chk:04X} != CRC-CCITT 0x{crc_hqx(frame[:-2], 0xFFFF):04X} of a {size}-byte "
+                        f"frame (type {(b1 >> 4) & 7}): corrupt, or truncated and followed by other bytes"
+                    )
             if not self._lost:
                 self._error(out, pos, err)
             pos += 1  # resync: look for the next 0xAA after this false start
         del buf[:pos]
         self._base += pos
         return out
-
-    def finish(self) -> list[C37118Error]:
-        """End of stream: report a frame cut short (if any) and reset the buffer."""
-        out: list[tuple[int, bytes | C37118Error]] = []
-        if self._buf and not self._lost:
-            have = len(self._buf)
-            want = (self._buf[2] << 8 | self._buf[3]) if have >= 4 else None
-            self._error(out, 0, Truncated(f"stream ended inside a frame: {have} of {want or '?'} bytes"))
-        self._base += len(self._buf)
-        self._buf.clear()
-        self._lost = False
-        return [e for _, e in out]  # type: ignore[misc]
 
     def _error(self, out: list, pos: int, err: C37118Error) -> None:
         err.offset = self._base + pos
@@ -223,14 +227,26 @@ class StreamDecoder:
         return out
 
     def finish(self) -> list[C37118Error]:
-        """End of stream: a frame cut short, or CFG-3 fragments never completed, come back as errors."""
-        out = self.reader.finish()
+        """End of stream: a frame cut short, or CFG-3 fragments never completed, come back as errors.
+
+        (Frames found at the very end behind a false start are dropped here; ``finish_with_offsets`` returns
+        them too.)"""
+        return [item for _, item in self.finish_with_offsets() if isinstance(item, C37118Error)]
+
+    def finish_with_offsets(self) -> list[tuple[int, Frame | C37118Error]]:
+        """End of stream: everything the reader still holds, decoded, and the errors, with stream offsets."""
+        out: list[tuple[int, Frame | C37118Error]] = []
+        for off, item in self.reader.finish():
+            res = item if isinstance(item, C37118Error) else self.decode(item, off)
+            if res is not None:
+                out.append((off, res))
         for idcode, frags in self._fragments.items():
             err = FragmentError(
-                f"stream ended with {len(frags)} CFG-3 fragments of IDCODE {idcode} unfinished"
+                f"stream ended with {len(frags)} CFG-3 fragments of IDCODE {idcode} unfinished",
+                offset=self.reader.offset,
             )
             self.errors[err.kind] += 1
-            out.append(err)
+            out.append((self.reader.offset, err))
         self._fragments.clear()
         return out
 
@@ -250,9 +266,12 @@ class StreamDecoder:
                 if codec is None:
                     config = self.configs.get(idcode)
                     if config is None:
-                        raise MissingConfig(
-                            f"data frame with IDCODE {idcode} before any configuration frame of that stream"
-                        )
+                        if self.configs:
+                            raise UnknownIdcode(
+                                f"data frame with IDCODE {idcode}: no configuration of that stream (known: "
+                                f"{', '.join(str(i) for i in sorted(self.configs))})"
+                            )
+                        raise MissingConfig(f"data frame with IDCODE {idcode} before any configuration frame")
                     codec = self._codecs[idcode] = DataFrameCodec.for_config(config)
                 result: Frame | None = codec.decode(frame)
             else:

@@ -8,6 +8,7 @@ from .base import FilterBase, StateSpaceModel
 from .enkf import EnsembleKalmanFilter
 from .gsukf import GaussianSumUKF
 from .health import FilterHealth
+from .hukf import HuberUKF
 from .model import (
     N_OUTPUTS,
     N_STATES,
@@ -39,7 +40,7 @@ from .ukf import UnscentedKalmanFilter
 __all__ = [
     "FILTERS", "N_OUTPUTS", "N_STATES", "PRESETS", "STATE_NAMES", "STATE_UNITS", "WSCC_GENERATORS",
     "Cauchy", "EnsembleKalmanFilter", "FilterBase", "FilterHealth", "GaussianMixture", "GaussianSumUKF",
-    "GeneratorModel", "Inputs", "Laplace", "MachineParams", "MeasurementNoise", "NoiseError",
+    "GeneratorModel", "HuberUKF", "Inputs", "Laplace", "MachineParams", "MeasurementNoise", "NoiseError",
     "StateSpaceModel", "UnscentedKalmanFilter", "derivatives", "equilibrium", "make_filter",
     "noise_from_dict", "noise_preset", "outputs", "propagate", "rk4_step", "warm_up",
 ]

@@ -41,6 +41,7 @@ class StateSpaceModel(Protocol):
 
     n_states: int
     n_outputs: int
+    n_inputs: int
     uses_inputs: bool
 
     @property
@@ -89,7 +90,7 @@ def _batch_matrix(name: str, a: Any, G: int, n: int) -> np.ndarray:
 class FilterBase:
     """Shared machinery; subclasses implement ``_predict(U0, U1, dt, qscale)`` and ``_update(Z, U)``.
 
-    Both return a status array ``(G,)`` of ``health`` bits for what they did.
+    Both OR ``health`` bits for what they did into the ``status`` array ``(G,)`` they are given.
     """
 
     name = "filter"
@@ -162,7 +163,7 @@ class FilterBase:
             if math.isfinite(dt) and dt > self.max_gap:
                 self._reset_cov()
         else:
-            status |= self._predict(U0, U1, dt, dt / self.dt_nominal)
+            self._predict(U0, U1, dt, dt / self.dt_nominal, status)
         hl.tally(status, self._flags, self._counts, False)
 
     def update(self, z: Any, u: Inputs | Any) -> None:
@@ -177,7 +178,7 @@ class FilterBase:
         Z[:] = z
         if status.any():  # no finite Vt/theta for h: this update is predict-only
             Z[(status & hl.BAD_INPUT) != 0] = np.nan
-        status |= self._update(Z, U)
+        self._update(Z, U, status)
         hl.tally(status, self._flags, self._counts, True)
         self._cycle_open = False
 
@@ -221,14 +222,25 @@ class FilterBase:
             return np.zeros((self.G, 1))
         if u is None:
             raise ValueError("inputs u = (Tm, Efd, Vt, theta) are required")
-        try:  # fast path: all scalars, or all arrays of one shape
-            arr = np.asarray(u, dtype=float)
-        except ValueError:
-            arr = np.stack(np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in u)))
-        if arr.ndim == 1:
-            U = arr[None, :] if self.G == 1 else np.tile(arr, (self.G, 1))
-        else:
-            U = np.ascontiguousarray(np.broadcast_to(arr.T, (self.G, arr.shape[0])))
+        k = getattr(self.model, "n_inputs", 4)
+        if self.G == 1 and len(u) == k and all(isinstance(a, float) for a in u):  # one generator, floats
+            if math.isfinite(sum(u)):
+                U = np.array((u,))
+                self._u_last = U
+                return U
+        try:
+            if len(u) != k:
+                raise ValueError
+            try:  # all scalars, or all arrays of one shape
+                arr = np.asarray(u, dtype=float)
+            except ValueError:
+                arr = np.stack(np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in u)))
+            if arr.ndim > 2:
+                raise ValueError
+            U = np.array(np.broadcast_to(arr.T if arr.ndim == 2 else arr, (self.G, k)))
+        except (ValueError, TypeError):
+            raise ValueError(f"inputs u must be {k} values (Tm, Efd, Vt, theta), each a scalar or of shape "
+                             f"({self.G},)") from None
         if not math.isfinite(U.sum()):
             bad = ~np.isfinite(U)
             rows = bad.any(axis=1)
@@ -252,8 +264,8 @@ class FilterBase:
     def _restart(self) -> None:
         raise NotImplementedError
 
-    def _predict(self, U0: np.ndarray, U1: np.ndarray, dt: float, qscale: float) -> np.ndarray:
+    def _predict(self, U0: np.ndarray, U1: np.ndarray, dt: float, qscale: float, status: np.ndarray) -> None:
         raise NotImplementedError
 
-    def _update(self, Z: np.ndarray, U: np.ndarray) -> np.ndarray:
+    def _update(self, Z: np.ndarray, U: np.ndarray, status: np.ndarray) -> None:
         raise NotImplementedError

@@ -61,7 +61,7 @@ def forecast_noise(E, W, LQ, sq, inflation, mean, good, bad):  # pragma: no cove
             for k in range(N):
                 for i in range(n):
                     s = 0.0
-                    for j in range(i + 1):
+                    for j in range(n):
                         s += LQ[g, i, j] * W[g, k, j]
                     E[g, k, i] += sq * s
         if inflation != 1.0:
@@ -89,8 +89,8 @@ def enkf_analysis(E, Zs, Z, V, LR, R, noise_mean, gate, threshold, nis, mean, go
     """Perturbed-observation analysis of each ensemble ``E`` (G, N, n) in place; see the module docstring.
 
     ``Zs`` (G, N, m) = ``h(E)``, ``Z`` (G, m) (non-finite: no update, ``MISSING``), ``V`` (G, N, m) the
-    members' noise draws, or standard normals turned into ``N(0, R)`` draws by ``LR`` (G, m, m) (the
-    Cholesky factor of ``R``) when ``LR`` is not empty; ``noise_mean`` (G, m) the noise's mean (for the
+    members' noise draws, or standard normals turned into ``N(0, R)`` draws by ``LR`` (G, m, m)
+    (``LR LR^T = R``) when ``LR`` is not empty; ``noise_mean`` (G, m) the noise's mean (for the
     NIS). Writes the ensemble ``mean``; ``bad``/``good`` as in :func:`forecast_noise`.
     """
     G, N, n = E.shape
@@ -178,7 +178,7 @@ def _analysis_one(E, Zs, Z, V, LR, R, noise_mean, gate, threshold, nis, status, 
         if transform:
             for i in range(m):
                 s = 0.0
-                for j in range(i + 1):
+                for j in range(m):
                     s += LR[g, i, j] * V[g, k, j]
                 v[i] = s
         else:
@@ -191,6 +191,15 @@ def _analysis_one(E, Zs, Z, V, LR, R, noise_mean, gate, threshold, nis, status, 
             for j in range(m):
                 s += K[i, j] * nu[j]
             E[g, k, i] += s
+
+
+def _matrix_root(A: np.ndarray) -> np.ndarray:
+    """``L`` with ``L L^T = A`` for each PSD matrix in ``A`` (G, n, n): Cholesky, else the eigen root."""
+    try:
+        return np.linalg.cholesky(A)
+    except np.linalg.LinAlgError:
+        w, V = np.linalg.eigh(A)
+        return np.ascontiguousarray(V * np.sqrt(np.clip(w, 0.0, None))[..., None, :])
 
 
 class EnsembleKalmanFilter(FilterBase):
@@ -237,8 +246,8 @@ class EnsembleKalmanFilter(FilterBase):
         else:
             self._rngs = None
             self.rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-        self._LQ = np.linalg.cholesky(self._Q + 1e-300 * np.eye(self.n)) if self._Q.any() else None
-        self._LR = np.linalg.cholesky(self._R)
+        self._LQ = _matrix_root(self._Q) if self._Q.any() else None
+        self._LR = _matrix_root(self._R)
         if perturbation == "mixture":
             self._noise_mean = np.broadcast_to([c.mean for c in noise.channels], (self.G, self.m)).copy()
         else:
@@ -304,8 +313,7 @@ class EnsembleKalmanFilter(FilterBase):
         self._E[bad] = self._draw(self._good[bad], self._P0[bad], bad)
         status[bad] |= RESET
 
-    def _predict(self, U0: np.ndarray, U1: np.ndarray, dt: float, qscale: float) -> np.ndarray:
-        status = np.zeros(self.G, dtype=np.int64)
+    def _predict(self, U0: np.ndarray, U1: np.ndarray, dt: float, qscale: float, status: np.ndarray) -> None:
         E = self.model.propagate(self._E, U0, U1, dt)
         if self._LQ is not None:
             W, LQ = self._normals(E.shape[1:], out=self._W), self._LQ
@@ -314,10 +322,8 @@ class EnsembleKalmanFilter(FilterBase):
         forecast_noise(E, W, LQ, np.sqrt(qscale), self.inflation, self._mean, self._good, self._bad)
         self._E = E
         self._after(status)
-        return status
 
-    def _update(self, Z: np.ndarray, U: np.ndarray) -> np.ndarray:
-        status = np.zeros(self.G, dtype=np.int64)
+    def _update(self, Z: np.ndarray, U: np.ndarray, status: np.ndarray) -> None:
         Zs = self.model.measure(self._E, U)
         if self.perturbation == "mixture":
             if self._rngs is None:
@@ -330,7 +336,6 @@ class EnsembleKalmanFilter(FilterBase):
         enkf_analysis(self._E, Zs, Z, V, LR, self._R, self._noise_mean, self.gate, self.outlier_threshold,
                       self._nis, self._mean, self._good, self._bad, status)
         self._after(status)
-        return status
 
     def _after(self, status: np.ndarray) -> None:
         self._cov_valid = False

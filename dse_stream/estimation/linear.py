@@ -15,6 +15,7 @@ class LinearModel:
     """``F`` ``(n, n)`` transition per step and ``H`` ``(m, n)`` measurement matrix, shared by a batch."""
 
     uses_inputs = False
+    n_inputs = 0
     batch_size = 1
 
     def __init__(self, F: Any, H: Any) -> None:

@@ -322,6 +322,7 @@ class GeneratorModel:
 
     n_states = N_STATES
     n_outputs = N_OUTPUTS
+    n_inputs = 4
     uses_inputs = True
 
     def __init__(self, params: MachineParams | Sequence[MachineParams], paper_form: bool = False,

@@ -1,4 +1,4 @@
-"""Filters by name: ``make_filter("ukf" | "enkf" | "gsukf", params, x0, P0, Q, R, **options)``."""
+"""Filters by name: ``make_filter("ukf" | "enkf" | "gsukf" | "hukf", params, x0, P0, Q, R, **options)``."""
 
 from __future__ import annotations
 
@@ -7,12 +7,14 @@ from typing import Any
 from .base import FilterBase, ModelLike
 from .enkf import EnsembleKalmanFilter
 from .gsukf import GaussianSumUKF
+from .hukf import HuberUKF
 from .ukf import UnscentedKalmanFilter
 
 FILTERS: dict[str, type[FilterBase]] = {
     "ukf": UnscentedKalmanFilter,
     "enkf": EnsembleKalmanFilter,
     "gsukf": GaussianSumUKF,
+    "hukf": HuberUKF,
 }
 
 
@@ -20,8 +22,9 @@ def make_filter(name: str, params: ModelLike, x0: Any, P0: Any, Q: Any, R: Any, 
     """Build the filter registered as ``name``; ``options`` go to its constructor.
 
     Common options: ``paper_form``, ``max_step``, ``dt_nominal``, ``max_gap``, ``gate``, ``outlier_p``,
-    ``name``. UKF/GS-UKF: ``alpha``, ``beta``, ``kappa``; GS-UKF: ``mixture``; EnKF: ``members``, ``seed``,
-    ``inflation``, ``perturbation``, ``noise``. An unknown name or option raises ``ValueError`` naming it.
+    ``name``. UKF, GS-UKF, Huber UKF: ``alpha``, ``beta``, ``kappa``; GS-UKF: ``mixture``; Huber UKF:
+    ``huber_c``; EnKF: ``members``, ``seed``, ``inflation``, ``perturbation``, ``noise``.
+    An unknown name or option raises ``ValueError`` naming it.
     """
     try:
         cls = FILTERS[name]
@@ -57,6 +60,7 @@ def warm_up() -> float:
     P0, Q, R = np.diag([1e-3, 1e-6, 1e-4, 1e-4]), np.eye(4) * 1e-8, np.eye(2) * 1.9e-4
     paper = noise_preset("paper")
     filters = [make_filter("ukf", p, x0, P0, Q, R), make_filter("gsukf", p, x0, P0, Q, R, mixture=paper),
+               make_filter("hukf", p, x0, P0, Q, R),
                make_filter("enkf", p, x0, P0, Q, R, members=4),
                make_filter("enkf", p, x0, P0, Q, R, members=4, perturbation="mixture", noise=paper,
                            inflation=1.01)]

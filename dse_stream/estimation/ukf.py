@@ -89,7 +89,7 @@ def ut_moments(Y, Wm, Wc, Q, qscale, mean, cov, P0, good, status):  # pragma: no
 
 
 @njit(cache=True, error_model="numpy")
-def ut_update(X, Zs, mean, cov, Z, Rk, muk, logw, Wm, Wc, gate, threshold, nis, good,
+def ut_update(X, Zs, mean, cov, Z, Rk, muk, logw, Wm, Wc, gate, threshold, huber_c, nis, good,
               status):  # pragma: no cover - jitted
     """Measurement update of each generator against a ``K``-component Gaussian-mixture noise.
 
@@ -97,7 +97,9 @@ def ut_update(X, Zs, mean, cov, Z, Rk, muk, logw, Wm, Wc, gate, threshold, nis, 
     the measurements (a non-finite entry: no update, ``MISSING``), ``Rk`` (G, K, m, m), ``muk`` (G, K, m)
     and ``logw`` (G, K) the components. Each component gives a Kalman update; the posteriors are weighted
     by the components' likelihoods of ``z`` and merged by moment matching. ``nis`` is computed against
-    the moment-matched predictive density (``zhat + mu``, ``Pzz + Rbar``).
+    the moment-matched predictive density (``zhat + mu``, ``Pzz + Rbar``). With ``huber_c > 0`` each
+    channel whose standardised innovation ``|nu_i| / sqrt(S_ii)`` exceeds ``huber_c`` has its noise
+    variance inflated by ``|nu_i| / (sqrt(S_ii) huber_c)`` before the gain (one Huber reweighting).
     """
     G, S, n = X.shape
     m = Zs.shape[2]
@@ -114,6 +116,7 @@ def ut_update(X, Zs, mean, cov, Z, Rk, muk, logw, Wm, Wc, gate, threshold, nis, 
     Ps = np.empty((K, n, n))
     ll = np.empty(K)
     Ln = np.empty((n, n))
+    infl = np.empty(m)
     for g in range(G):
         nis[g] = np.nan
         if not all_finite(Z[g]):
@@ -179,6 +182,13 @@ def ut_update(X, Zs, mean, cov, Z, Rk, muk, logw, Wm, Wc, gate, threshold, nis, 
             for i in range(m):
                 for j in range(m):
                     Sm[i, j] = Pzz[i, j] + Rk[g, c, i, j]
+            if huber_c > 0.0:
+                for i in range(m):
+                    r = abs(Z[g, i] - zhat[i] - muk[g, c, i]) / np.sqrt(Sm[i, i])
+                    infl[i] = np.sqrt(r / huber_c) if r > huber_c else 1.0
+                for i in range(m):
+                    for j in range(m):
+                        Sm[i, j] = Pzz[i, j] + Rk[g, c, i, j] * infl[i] * infl[j]
             logdet, st = spd_inverse_logdet(Sm, Sinv, Lm)
             if st == 1:
                 status[g] |= RECOVERED
@@ -264,6 +274,7 @@ class UnscentedKalmanFilter(FilterBase):
     """
 
     name = "ukf"
+    _huber_c = 0.0
 
     def __init__(self, model: ModelLike, x0: Any, P0: Any, Q: Any, R: Any, *, alpha: float = 1.0,
                  beta: float = 2.0, kappa: float = 0.0, **options: Any) -> None:
@@ -300,18 +311,14 @@ class UnscentedKalmanFilter(FilterBase):
     def _reset_cov(self) -> None:
         self._cov[:] = self._P0
 
-    def _predict(self, U0: np.ndarray, U1: np.ndarray, dt: float, qscale: float) -> np.ndarray:
-        status = np.zeros(self.G, dtype=np.int64)
+    def _predict(self, U0: np.ndarray, U1: np.ndarray, dt: float, qscale: float, status: np.ndarray) -> None:
         sigma_points(self._mean, self._cov, self._gamma, self._P0, self._good, self._X, status)
         Y = self.model.propagate(self._X, U0, U1, dt)
         ut_moments(Y, self._Wm, self._Wc, self._Q, qscale, self._mean, self._cov, self._P0, self._good,
                    status)
-        return status
 
-    def _update(self, Z: np.ndarray, U: np.ndarray) -> np.ndarray:
-        status = np.zeros(self.G, dtype=np.int64)
+    def _update(self, Z: np.ndarray, U: np.ndarray, status: np.ndarray) -> None:
         sigma_points(self._mean, self._cov, self._gamma, self._P0, self._good, self._X, status)
         Zs = self.model.measure(self._X, U)
         ut_update(self._X, Zs, self._mean, self._cov, Z, self._Rk, self._muk, self._logw, self._Wm,
-                  self._Wc, self.gate, self.outlier_threshold, self._nis, self._good, status)
-        return status
+                  self._Wc, self.gate, self.outlier_threshold, self._huber_c, self._nis, self._good, status)

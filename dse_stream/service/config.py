@@ -259,8 +259,8 @@ def _parse_pmu(c: _Checker, data: Mapping[str, Any]) -> PmuEndpoint:
         idcode=c.get(t, "idcode", "pmu", int, d.idcode, lambda v: 1 <= v <= 65534, "must be 1..65534"),
         udp_host=c.get(t, "udp_host", "pmu", str, d.udp_host),
         udp_port=c.get(t, "udp_port", "pmu", int, d.udp_port, _port, "must be 0..65535"),
-        config_kind=c.get(t, "config_kind", "pmu", int, d.config_kind, lambda v: v in (1, 2, 3),
-                          "must be 1, 2 or 3 (CFG-1, CFG-2, CFG-3)"),
+        config_kind=c.get(t, "config_kind", "pmu", int, d.config_kind, lambda v: v in (2, 3),
+                          "must be 2 or 3 (CFG-2 or CFG-3)"),
     )
 
 
@@ -503,7 +503,9 @@ def _parse_generator(c: _Checker, t: Any, i: int, filters: tuple[FilterSpec, ...
         if preset is None:
             c.fail(f"{path}.machine", "missing: a preset name (gen1, gen2, gen3) or a table of constants")
         machine = machine_default
-    kv_default = WSCC_BUS_KV[int(machine.name[-1])] if machine.name in ("gen1", "gen2", "gen3") else None
+    known_machine = preset is not None or "machine" in t
+    kv_default = (WSCC_BUS_KV[int(machine.name[-1])]
+                  if known_machine and machine.name in ("gen1", "gen2", "gen3") else None)
     kv = c.get(t, "kv", path, float, kv_default, _positive, "must be > 0 (line-to-line kV)")
     if kv is None:
         c.fail(f"{path}.kv", "missing: the bus line-to-line voltage base in kV")

@@ -27,7 +27,8 @@ REJECT_REASONS = (
     "bad_sync", "bad_version", "crc_mismatch", "truncated", "frame_size_out_of_range", "unknown_frame_type",
     "config_mismatch", "unknown_idcode", "missing_config", "invalid_field", "fragment_error", "other",
 )
-CONNECTION_STATES = ("connecting", "connected", "streaming", "disconnected", "stopped")
+CONNECTION_STATES = ("connecting", "configuring", "streaming", "backoff", "stopped")
+"""The PDC client's states (dse_stream.c37118.aio.PdcClient)."""
 
 _BASE_BUCKETS = (0.0001, 0.00025, 0.0005, 0.001, 0.002, 0.004, 0.008, 0.012, 0.015, 0.016, 0.018, 0.02,
                  0.025, 0.0333, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5)
@@ -136,7 +137,7 @@ class Metrics:
         self.frames_received.inc(n)
 
     def set_connection(self, state: str) -> None:
-        state = state if state in CONNECTION_STATES else "disconnected"
+        state = state if state in CONNECTION_STATES else "backoff"
         for s in CONNECTION_STATES:
             self.connection.labels(s).set(1.0 if s == state else 0.0)
 

@@ -21,6 +21,7 @@ Rules, stream-wide unless said otherwise (counted in :class:`Counts`):
 from __future__ import annotations
 
 import json
+import logging
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -31,6 +32,8 @@ import numpy as np
 
 from dse_stream.estimation.model import N_STATES, MachineParams, equilibrium, wrap_angle
 from dse_stream.service.config import Binding, BoundGenerator, FilterSpec, NoiseSpec, ServiceConfig, bind
+
+log = logging.getLogger(__name__)
 
 # ------------------------------------------------------------------------------- adapters to the core
 
@@ -52,18 +55,30 @@ def build_noise(spec: NoiseSpec) -> Any | None:
 
 
 class NoiseSource:
-    """Seeded noise for one generator's ``[Pt, Qt]``; a ``None`` model adds nothing."""
+    """Seeded noise for one generator's ``[Pt, Qt]``; a ``None`` model adds nothing.
 
-    def __init__(self, model: Any | None, seed: int) -> None:
+    Draws are made in blocks of ``block`` frames (the same distribution, far fewer calls per frame).
+    """
+
+    def __init__(self, model: Any | None, seed: int, block: int = 600) -> None:
         self.model = model
         self.rng = np.random.default_rng(seed)
+        self.block = block
+        self._draws = np.empty((0, 2))
+        self._lost = np.empty(0, dtype=bool)
+        self._i = 0
 
     def apply(self, pq: np.ndarray) -> tuple[np.ndarray, bool]:
-        """Returns ``(noisy [Pt, Qt], lost)``; ``lost`` is the model's simulated packet loss (then NaN)."""
+        """Returns ``(noisy [Pt, Qt], lost)``; ``lost`` is the model's simulated packet loss."""
         if self.model is None:
             return pq, False
-        out = self.model.apply(pq, self.rng)
-        return out, bool(np.isnan(out).any())
+        if self._i >= len(self._draws):
+            self._draws = self.model.sample(self.block, self.rng)
+            self._lost = self.model.lost(self.block, self.rng)
+            self._i = 0
+        i = self._i
+        self._i += 1
+        return pq + self._draws[i], bool(self._lost[i])
 
 
 PAPER_R = np.diag([1.9e-4, 1.9e-4])
@@ -228,6 +243,8 @@ class Counts:
     lost: int = 0  # generator-frames dropped by the noise model's simulated packet loss
     reinitialised: int = 0
     filter_errors: int = 0
+    first_t: float | None = None  # oldest and newest PMU timestamp seen (s)
+    last_t: float | None = None
 
 
 # ------------------------------------------------------------------------------- the pipeline
@@ -321,58 +338,58 @@ class Pipeline:
 
     # -- frames
 
-    def _order(self, t: float) -> str | None:
-        """Stream-wide ordering check: returns a drop status or None; updates the newest-seen time."""
+    def _order(self, t: float) -> tuple[str | None, int]:
+        """Stream-wide ordering check: ``(drop status or None, frames missing since the newest seen)``;
+        updates the newest-seen time and the gap counts."""
         last = self._last_seen
+        missing = 0
         if last is not None:
             if t == last:
-                return "duplicate"
+                return "duplicate", 0
             if t < last:
-                if last - t > self.config.timing.max_gap_s:
-                    # The source restarted with an earlier clock (a replay loop, a PMU reboot): a new stream.
-                    self.reset()
-                    self._last_seen = t
-                    return None
-                return "out_of_order"
+                if last - t <= self.config.timing.max_gap_s:
+                    return "out_of_order", 0
+                # The source restarted with an earlier clock (a replay loop, a PMU reboot): a new stream.
+                self.reset()
+            else:
+                missing = max(0, int(round((t - last) / self.period_s)) - 1)
+                if missing:
+                    self.counts.gaps += 1
+                    self.counts.missing += missing
         self._last_seen = t
-        return None
+        if self.counts.first_t is None:
+            self.counts.first_t = t
+        self.counts.last_t = t
+        return None, missing
 
     def skip(self, frame: Any) -> FrameOutcome:
         """Drops a stale frame (the daemon is behind); the next processed frame predicts across it."""
         t = float(frame.time.seconds)
-        status = self._order(t)
-        if status is None:
-            status = "skipped"
+        status, missing = self._order(t)
+        status = status or "skipped"
         self._count(status)
-        return FrameOutcome(t=t, status=status)
+        return FrameOutcome(t=t, status=status, missing_before=missing)
 
     def process(self, frame: Any) -> FrameOutcome:
         """Runs one data frame through every bound generator's filters."""
         t = float(frame.time.seconds)
-        if self.binding is None:
+        if self.binding is None or not self.tracks:
             self._count("unbound")
             return FrameOutcome(t=t, status="unbound")
-        status = self._order(t)
+        status, missing = self._order(t)
         if status is not None:
             self._count(status)
             return FrameOutcome(t=t, status=status)
-        outcome = FrameOutcome(t=t, status="processed")
-        missing = 0
+        outcome = FrameOutcome(t=t, status="processed", missing_before=missing)
         for tr in self.tracks:
-            gf, gap = self._process_track(tr, frame, t)
-            outcome.generators.append(gf)
-            missing = max(missing, gap)
-        if missing:
-            self.counts.gaps += 1
-            self.counts.missing += missing
-        outcome.missing_before = missing
+            outcome.generators.append(self._process_track(tr, frame, t))
         self.counts.processed += 1
         return outcome
 
     def _count(self, status: str) -> None:
         setattr(self.counts, status, getattr(self.counts, status) + 1)
 
-    def _process_track(self, tr: _Track, frame: Any, t: float) -> tuple[GeneratorFrame, int]:
+    def _process_track(self, tr: _Track, frame: Any, t: float) -> GeneratorFrame:
         g = tr.bound
         m = measurement_of(frame, g)
         z = np.array([m.pt, m.qt])
@@ -383,55 +400,61 @@ class Pipeline:
                 self.counts.lost += 1
         else:
             self.counts.invalid += 1
-        gap_frames = 0
-        if tr.last_t is not None:
-            dt = t - tr.last_t
-            steps = max(1, int(round(dt / self.period_s)))
-            if dt > self.config.timing.max_gap_s:
-                tr.reset()
-                self.counts.reinitialised += 1
-            else:
-                gap_frames = steps - 1
+        if tr.last_t is not None and t - tr.last_t > self.config.timing.max_gap_s:
+            tr.reset()  # too long to predict across: start again from this frame
+            self.counts.reinitialised += 1
         if not tr.filters:
             if m.valid and not lost:
                 tr.init_buffer.append(m)
                 if len(tr.init_buffer) >= self.config.timing.init_frames:
                     self._initialise(tr)
-            return GeneratorFrame(g.name, m, z, [], "initialising"), gap_frames
-        steps = gap_frames + 1
+            return GeneratorFrame(g.name, m, z, [], "initialising")
+        # one prediction step per frame period since this generator's last frame (missing or skipped)
+        steps = max(1, int(round((t - tr.last_t) / self.period_s)))
         dt_step = (t - tr.last_t) / steps
         u_new = m.inputs if m.valid else tr.last_u
         do_update = m.valid and not lost
         estimates = []
         u_old = tr.last_u
+        if steps == 1:
+            segments = [(u_old, u_new)]
+        else:
+            cuts = [interpolate_inputs(u_old, u_new, k / steps) for k in range(steps + 1)]
+            segments = list(zip(cuts[:-1], cuts[1:], strict=True))
+        scored = do_update and g.has_truth
+        if scored:
+            truth_ok = ~np.isnan(m.truth)
+            truth = np.where(truth_ok, m.truth, 0.0)
         for name, flt in tr.filters.items():
             try:
-                for k in range(steps):
-                    flt.predict(interpolate_inputs(u_old, u_new, k / steps), dt_step,
-                                u_end=interpolate_inputs(u_old, u_new, (k + 1) / steps))
+                for ua, ub in segments:
+                    flt.predict(ua, dt_step, u_end=ub)
                 nis = math.nan
                 if do_update:
                     flt.update(z, u_new)
                     nis = _nis(flt)
+                mean = flt.mean
+                var = np.diagonal(flt.cov).copy()
             except Exception:  # a filter must never take the service down; it restarts instead
+                log.exception("filter %s of %s failed; restarting it from the next frames", name, g.name)
                 self.counts.filter_errors += 1
                 tr.reset()
-                return GeneratorFrame(g.name, m, z, [], "initialising"), gap_frames
-            mean = np.array(flt.mean, dtype=float).reshape(N_STATES)
-            var = np.diag(np.asarray(flt.cov, dtype=float).reshape(N_STATES, N_STATES)).copy()
+                return GeneratorFrame(g.name, m, z, [], "initialising")
             sq = mse = None
-            if do_update and g.has_truth:
-                err = mean - m.truth
-                err[0] = wrap_angle(err[0])
-                sq = err * err
-                acc = tr.sq_sum.setdefault(name, np.zeros(N_STATES))
-                acc += np.nan_to_num(sq, nan=0.0)
-                tr.n_scored[name] = tr.n_scored.get(name, 0) + 1
-                mse = np.where(np.isnan(m.truth), np.nan, acc / tr.n_scored[name])
+            if scored:
+                err = mean - truth
+                err[0] = (err[0] + math.pi) % (2.0 * math.pi) - math.pi
+                sq = np.where(truth_ok, err * err, math.nan)
+                acc = tr.sq_sum.get(name)
+                if acc is None:
+                    acc = tr.sq_sum[name] = np.zeros(N_STATES)
+                acc += np.where(truth_ok, err * err, 0.0)
+                n = tr.n_scored[name] = tr.n_scored.get(name, 0) + 1
+                mse = np.where(truth_ok, acc / n, math.nan)
             estimates.append(Estimate(t, g.name, name, mean, var, nis, do_update, steps, sq, mse))
         tr.last_t = t
         tr.last_u = u_new
-        return GeneratorFrame(g.name, m, z, estimates, "estimated" if do_update else "predicted"), gap_frames
+        return GeneratorFrame(g.name, m, z, estimates, "estimated" if do_update else "predicted")
 
     def _initialise(self, tr: _Track) -> None:
         ms = tr.init_buffer

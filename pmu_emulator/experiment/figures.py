@@ -14,7 +14,7 @@ from dse_stream.estimation.model import STATE_NAMES  # noqa: E402
 from pmu_emulator.experiment.setup import FILTER_LABELS  # noqa: E402
 from pmu_emulator.experiment.stats import chi2_mean_bounds  # noqa: E402
 
-COLORS = {"ukf": "tab:red", "enkf": "tab:blue", "gsukf": "tab:green"}
+COLORS = {"ukf": "tab:red", "enkf": "tab:blue", "gsukf": "tab:green", "hukf": "tab:purple"}
 STATE_TEX = {
     "delta": r"$\delta$ (rad)",
     "omega": r"$\Delta\omega$ (pu)",
@@ -93,7 +93,7 @@ def _mse_time_figure(result, path: Path) -> Path:
         ax.set_ylabel(STATE_TEX[STATE_NAMES[j]].replace("(", "MSE (").replace(")", "$^2$)"), fontsize=8)
         _event(ax, truth.event_time)
         ax.grid(alpha=0.3, which="both")
-    axes[0].legend(fontsize=8, ncol=3)
+    axes[0].legend(fontsize=8, ncol=5)
     axes[0].set_title(
         f"Squared error averaged over {len(next(iter(result.main.runs.values())))} runs, per frame",
         fontsize=10,
@@ -125,7 +125,7 @@ def _consistency_figure(result, path: Path) -> Path:
         _event(ax, truth.event_time)
         ax.set_ylabel(f"average {key.upper()} ({dof} dof)")
         ax.grid(alpha=0.3, which="both")
-    axes[0].legend(fontsize=8, ncol=4)
+    axes[0].legend(fontsize=8, ncol=5)
     axes[0].set_title(f"Consistency: NEES and NIS averaged over {n_runs} runs", fontsize=10)
     axes[-1].set_xlabel("time (s)")
     fig.tight_layout()

@@ -108,6 +108,7 @@ def sensitivity_plan(runs: int) -> list[tuple[str, str, str, setup.FilterSetting
     plan += [("r_scale", f"R x {s:g}", "paper", replace(base, r_scale=s)) for s in R_SCALES]
     plan += [("q_scale", f"Q x {s:g}", "paper", replace(base, q_scale=s)) for s in Q_SCALES]
     plan += [("noise", name, name, base) for name in OTHER_PRESETS]
+    plan += [("model", "paper's printed h (e'd = 0, x'q = xq)", "paper", replace(base, paper_form=True))]
     plan += [
         (
             "perturbation",
@@ -242,9 +243,14 @@ def _cpu_count() -> int:
 
 
 def _progress(total: int, enabled: bool | None):
+    """A tqdm bar on stderr; ``enabled=None`` shows it only when stderr is a terminal."""
+    import sys
+
     from tqdm import tqdm
 
-    return tqdm(total=total, unit="run", disable=None if enabled is None else not enabled, leave=False)
+    if enabled is None:
+        enabled = sys.stderr.isatty()
+    return tqdm(total=total, unit="run", disable=not enabled, leave=False, file=sys.stderr)
 
 
 def settings_dict(s: setup.FilterSettings) -> dict:

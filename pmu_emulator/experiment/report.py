@@ -120,6 +120,7 @@ def _cell_summary(cell, seed: int) -> dict:
             "q_scale": cell.settings.q_scale,
             "members": cell.settings.members,
             "perturbation": cell.settings.perturbation,
+            "paper_form": cell.settings.paper_form,
         },
         "mse": {f: _mse_block(rs, "all", seed) for f, rs in cell.runs.items()},
         "divergences": {f: int(sum(r.diverged for r in rs)) for f, rs in cell.runs.items()},
@@ -139,8 +140,9 @@ def summarise(result) -> dict:
         f: {k: int(sum(r.counts.get(k, 0) for r in rs)) for k in rs[0].counts} for f, rs in main.runs.items()
     }
     return {
-        "title": ("Reproduction of Sarfi et al., decentralized DSE with bimodal Gaussian-mixture noise "
-                  "(Table I)"),
+        "title": (
+            "Reproduction of Sarfi et al., decentralized DSE with bimodal Gaussian-mixture noise (Table I)"
+        ),
         "invocation": cfg.invocation,
         "generated_utc": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "config": {
@@ -180,7 +182,7 @@ def summarise(result) -> dict:
             "filters": {f: setup.FILTER_LABELS[f] for f in main.runs},
             "paired_test": (
                 "paired t test on the per-run MSE differences (same noise in each run), two-sided, "
-                "95 % t interval; Holm-adjusted over the 12 (pair, state) tests of a window; also a "
+                "95 % t interval; Holm-adjusted over all (pair, state) tests of a window; also a "
                 "percentile-bootstrap interval and the Wilcoxon signed-rank p-value"
             ),
             "ci": "Student-t 95 % interval of the mean over runs; percentile bootstrap (10000) alongside",
@@ -227,6 +229,8 @@ def _e(v, digits: int = 2) -> str:
 def _ci(d: dict | None) -> str:
     if not d or d.get("mean") is None:
         return "n/a"
+    if d["ci_low"] < 0:  # heavy tails: the t interval leaves [0, inf); show the bootstrap one, marked
+        return f"{_e(d['mean'])} [{_e(d['bootstrap_low'])}, {_e(d['bootstrap_high'])}]b"
     return f"{_e(d['mean'])} [{_e(d['ci_low'])}, {_e(d['ci_high'])}]"
 
 
@@ -262,9 +266,13 @@ def markdown(summary: dict, figure_dir: str = ".", figure_prefix: str = "") -> s
     add(
         "\nMSE is the mean over frames of the squared estimation error (delta error wrapped to [-pi, pi)), "
         "then the mean over runs; the interval is the Student-t 95 % interval of that mean (bootstrap "
-        "intervals in results.json agree). The paper's numbers come from one RTDS run each and are printed "
+        "intervals are in results.json). The paper's numbers come from one RTDS run each and are printed "
         "without units or intervals.\n"
     )
+    add("### What these runs show (computed from the numbers above)\n")
+    for line in findings(s):
+        add(f"- {line}")
+    add("")
 
     add("## Paired differences (same noise in each run)\n")
     add(
@@ -374,12 +382,18 @@ def markdown(summary: dict, figure_dir: str = ".", figure_prefix: str = "") -> s
     if sens:
         n_s = cfg["sensitivity_runs"]
         add(f"## Sensitivity ({n_s} runs per cell, the same noise seeds as the first {n_s} main runs)\n")
+        add(
+            "MSE over the whole run with its 95 % t interval; an interval marked `b` is the percentile "
+            "bootstrap one, shown where heavy tails put the t interval's lower end below zero. ANEES is the "
+            "average NEES (4 for a consistent filter).\n"
+        )
         titles = {
             "members": "EnKF ensemble size (paper noise)",
             "r_scale": "R mis-specified (all filters)",
             "q_scale": "Q scaled (all filters; beyond the brief)",
             "noise": "Other noise presets (R by the same rule)",
             "perturbation": "EnKF perturbed with draws from the mixture instead of N(0, R)",
+            "model": "Model mismatch: the filters use the paper's printed output equations (3)",
         }
         for group, cells in sens.items():
             add(f"### {titles.get(group, group)}\n")
@@ -404,6 +418,82 @@ def markdown(summary: dict, figure_dir: str = ".", figure_prefix: str = "") -> s
     )
     add(f"Environment: {s['environment']}.\n")
     return "\n".join(L) + "\n"
+
+
+def findings(s: dict) -> list[str]:
+    """Plain-language statements derived from the summary (no conclusion is written in advance)."""
+    out = []
+    states = s["state_names"]
+    label = s["setup"]["filters"]
+    mse = s["mse"]["all"]
+    paired = s["paired"]["all"]
+    filters = list(label)
+    for x in states:
+        means = {f: mse[f][x]["mean"] for f in filters if mse[f][x].get("mean") is not None}
+        if not means:
+            continue
+        best = min(means, key=means.get)
+        beats = []
+        for f in filters:
+            if f == best:
+                continue
+            key = f"{best}-{f}" if f"{best}-{f}" in paired else f"{f}-{best}"
+            d = paired[key][x]
+            if d is not None:
+                sig = d["significant"]
+                beats.append(
+                    f"{label[f]} ({'significant' if sig else 'not significant'}, p_Holm = {d['p_holm']:.2g})"
+                )
+        out.append(f"{x}: lowest MSE {label[best]}; its margin over " + ", ".join(beats) + ".")
+    if "ukf-enkf" in paired:
+        lower_enkf = [
+            x
+            for x in states
+            if paired["ukf-enkf"][x]
+            and paired["ukf-enkf"][x]["significant"]
+            and paired["ukf-enkf"][x]["mean_diff"] > 0
+        ]
+        lower_ukf = [
+            x
+            for x in states
+            if paired["ukf-enkf"][x]
+            and paired["ukf-enkf"][x]["significant"]
+            and paired["ukf-enkf"][x]["mean_diff"] < 0
+        ]
+        out.append(
+            f"UKF vs EnKF (the paper's comparison; the paper reports a lower EnKF MSE on all 4 states): EnKF "
+            f"significantly lower on {len(lower_enkf)} of 4 states ({', '.join(lower_enkf) or 'none'}), UKF "
+            f"significantly lower on {len(lower_ukf)} of 4 ({', '.join(lower_ukf) or 'none'})."
+        )
+        ours = [mse["enkf"][x]["mean"] / mse["ukf"][x]["mean"] for x in states]
+        theirs = [e / u for e, u in zip(s["paper_table_I"]["enkf"], s["paper_table_I"]["ukf"], strict=True)]
+        out.append(
+            f"MSE ratio EnKF / UKF per state: here {', '.join(f'{r:.2f}' for r in ours)}; in Table I "
+            f"{', '.join(f'{r:.2f}' for r in theirs)}."
+        )
+    for f in ("ukf", "enkf"):
+        if f in mse:
+            r = [mse[f][x]["mean"] / p for x, p in zip(states, s["paper_table_I"][f], strict=True)]
+            out.append(f"{label[f]} MSE here / Table I: {', '.join(f'{v:.2g}' for v in r)} (x1..x4).")
+    n_div = {f: d["runs"] for f, d in s["divergences"].items()}
+    out.append("Divergent runs: " + ", ".join(f"{label[f]} {v}" for f, v in n_div.items()) + ".")
+    out.append(
+        "The filters' model is the simulator's own machine model (same code, same parameters): besides the "
+        "noise, the only model error is that Vt, theta, Tm and Efd are known only at the frames. This is a "
+        "best case for every filter."
+    )
+    model_cells = s["sensitivity"].get("model") or []
+    for cell in model_cells:
+        parts = []
+        for f, m in cell["mse"].items():
+            ratios = [m[x]["mean"] / mse[f][x]["mean"] for x in states if m[x].get("mean") and f in mse]
+            if ratios:
+                parts.append(f"{label[f]} x{min(ratios):.2g}-x{max(ratios):.2g}")
+        out.append(
+            f"Model mismatch ({cell['label']}): MSE against the main runs " + ", ".join(parts) + " over the "
+            "four states."
+        )
+    return out
 
 
 def _b(c: dict) -> str:

@@ -17,6 +17,7 @@
 - The mixture-aware filter is given the noise's mixture itself (components, weights, means) with the same
   ``r_scale`` on every component variance; when the noise is not a Gaussian mixture (Laplace, Cauchy) it gets
   the one Gaussian R above, i.e. it is the UKF.
+- The Huber UKF (robust update, threshold c = 1.345, the filter's default) gets the same R as the UKF.
 - The EnKF has 100 members, no inflation and Gaussian perturbations from R (the textbook stochastic EnKF, as
   in the paper); its seed comes from the run's seed.
 """
@@ -24,7 +25,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -34,20 +35,22 @@ from dse_stream.estimation.registry import make_filter
 
 QFRAC = 0.01
 P0_FLOOR = np.array([1e-6, (0.005 / 60.0) ** 2, 1e-6, 1e-6])
-FILTERS = ("ukf", "enkf", "gsukf")
-FILTER_LABELS = {"ukf": "UKF", "enkf": "EnKF", "gsukf": "GS-UKF"}
+FILTERS = ("ukf", "enkf", "gsukf", "hukf")
+FILTER_LABELS = {"ukf": "UKF", "enkf": "EnKF", "gsukf": "GS-UKF", "hukf": "Huber UKF"}
 
 
 @dataclass(frozen=True)
 class FilterSettings:
-    """What may vary between cells of the study: R and Q scales, ensemble size, EnKF perturbations."""
+    """What may vary between cells of the study: R and Q scales, ensemble size, EnKF perturbations, and
+    whether the filters use the paper's printed output equations (``paper_form``: e'd = 0, x'q = xq in h
+    and f, a model mismatch against the two-axis simulator)."""
 
     r_scale: float = 1.0
     q_scale: float = 1.0
     members: int = 100
     perturbation: str = "gaussian"
     filters: tuple[str, ...] = FILTERS
-    extra: dict = field(default_factory=dict)
+    paper_form: bool = False
 
 
 def measurement_covariance(noise: MeasurementNoise) -> np.ndarray:
@@ -118,9 +121,10 @@ def make_filters(
     ``R`` is already scaled by ``settings.r_scale``; ``noise`` is the true noise model of the run.
     """
     out = {}
+    common = {"paper_form": settings.paper_form}
     for name in settings.filters:
         if name == "ukf":
-            out[name] = make_filter("ukf", p, x0, P0, Q, R)
+            out[name] = make_filter("ukf", p, x0, P0, Q, R, **common)
         elif name == "enkf":
             mix = settings.perturbation == "mixture"
             out[name] = make_filter(
@@ -134,11 +138,14 @@ def make_filters(
                 seed=np.random.default_rng(seed),
                 perturbation=settings.perturbation,
                 noise=filter_mixture(noise, settings.r_scale) if mix else None,
+                **common,
             )
         elif name == "gsukf":
             out[name] = make_filter(
-                "gsukf", p, x0, P0, Q, None, mixture=filter_mixture(noise, settings.r_scale)
+                "gsukf", p, x0, P0, Q, None, mixture=filter_mixture(noise, settings.r_scale), **common
             )
+        elif name == "hukf":
+            out[name] = make_filter("hukf", p, x0, P0, Q, R, **common)
         else:
             raise ValueError(f"unknown filter {name!r}; known: {FILTERS}")
     return out

@@ -14,8 +14,6 @@ from dse_stream.estimation.model import WSCC_GENERATORS, MachineParams
 
 PAPER_GENERATOR = 2
 PAPER_FRAME_RATE = 60.0
-PAPER_TRIP_BUS = 5
-PAPER_TRIP_TIME = 3.5
 SIM_STEPS_PER_FRAME = 10
 
 
@@ -62,23 +60,26 @@ def simulate_truth(
     duration: float = 10.0,
     generator: int = PAPER_GENERATOR,
     frame_rate: float = PAPER_FRAME_RATE,
-    trip_bus: int = PAPER_TRIP_BUS,
-    trip_time: float = PAPER_TRIP_TIME,
+    scenario=None,
     steps_per_frame: int = SIM_STEPS_PER_FRAME,
 ) -> Truth:
-    """Simulate the WSCC 9-bus system (two-axis machines, DC1 exciters, governors) with the load at
-    ``trip_bus`` disconnected at ``trip_time`` and sample ``generator``'s PMU every ``1/frame_rate`` s.
+    """Simulate the WSCC 9-bus system (two-axis machines, DC1 exciters, governors) through ``scenario``
+    (default ``Scenario.paper()``: the load at bus 5 disconnected at 3.5 s) and sample ``generator``'s PMU
+    every ``1 / frame_rate`` s.
 
-    Frames are at ``t_k = k / frame_rate`` for ``0 <= t_k <= duration``; the frame at the trip instant
-    already sees the tripped network. The integrator steps ``steps_per_frame`` times per frame.
+    Frames are at ``t_k = k / frame_rate`` for ``0 <= t_k <= duration``; an event at a frame instant is
+    applied before that frame is sampled (the frame at the trip already sees the tripped network). The
+    integrator takes ``steps_per_frame`` RK4 steps per frame.
     """
     from pmu_emulator.grid import wscc9_system
     from pmu_emulator.grid.dynamics import Simulation
+    from pmu_emulator.scenario import Scenario, ScenarioRunner
 
     if not duration > 0:
         raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
     if generator not in WSCC_GENERATORS:
         raise ValueError(f"generator must be one of {sorted(WSCC_GENERATORS)}, got {generator!r}")
+    scenario = Scenario.paper() if scenario is None else scenario
     frame_dt = 1.0 / frame_rate
     sim = Simulation(
         system=wscc9_system(),
@@ -87,21 +88,20 @@ def simulate_truth(
         exciter=True,
         dt=frame_dt / steps_per_frame,
     )
+    runner = ScenarioRunner(scenario, sim)
+    timeline = scenario.timeline()
+    event_time = timeline[0].time if timeline else float("nan")
     n_frames = int(np.floor(duration * frame_rate + 1e-9)) + 1
-    trip_frame = int(round(trip_time * frame_rate))
-    if abs(trip_frame * frame_dt - trip_time) > 1e-9:
-        raise ValueError(f"trip_time {trip_time} s is not on a frame instant at {frame_rate} frames/s")
     g = generator - 1
     rows = []
+    runner.apply_due()
     for k in range(n_frames):
         if k > 0:
-            sim.step(steps_per_frame)
-        if k == trip_frame:
-            sim.set_load(trip_bus, 0.0, 0.0)
+            runner.advance(frame_dt)
         s = sim.snapshot()
         v, i = complex(s.gen_voltage[g]), complex(s.gen_current[g])
         sv = v * np.conj(i)
-        rows.append((k * frame_dt, abs(v), np.angle(v), sv.real, sv.imag, s.tm[g], s.efd[g], *s.states[g]))
+        rows.append((s.t, abs(v), np.angle(v), sv.real, sv.imag, s.tm[g], s.efd[g], *s.states[g]))
     a = np.array(rows)
     return Truth(
         t=a[:, 0],
@@ -115,6 +115,6 @@ def simulate_truth(
         generator=generator,
         machine=WSCC_GENERATORS[generator],
         frame_rate=frame_rate,
-        event_time=trip_time,
-        event=f"load at bus {trip_bus} disconnected at t = {trip_time} s",
+        event_time=event_time,
+        event=scenario.description or scenario.name,
     )

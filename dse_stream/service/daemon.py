@@ -1,0 +1,359 @@
+"""The estimator daemon: asyncio, owns all I/O and time.
+
+``PdcClient`` (protocol layer) reads and decodes the stream and calls :meth:`Daemon.on_frame` for each data
+frame with the wall time its bytes were read. Frames go to a short queue drained on the event loop right
+after the read that delivered them; when more than one is waiting and the oldest is late by more than
+``timing.stale_after_s``, the late ones are skipped (the next kept frame predicts across them). Each kept
+frame runs through the :class:`~dse_stream.service.pipeline.Pipeline`; its estimates are published to the
+metrics and handed, without blocking, to the sink threads (Rerun, estimate file).
+
+Per frame, with one wall clock (``time.time_ns``, the clock ``recv_ns`` is read with):
+processing time = estimates published - bytes read; data age = estimates published - frame timestamp.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import signal
+import time
+from array import array
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from dse_stream.service.config import ServiceConfig, parse_host_port
+from dse_stream.service.metrics import Metrics
+from dse_stream.service.pipeline import FrameOutcome, Pipeline, StaleGate
+from dse_stream.service.sinks import EstimateFile, SinkWorker
+from dse_stream.service.summary import Summary
+
+log = logging.getLogger("dse_stream.daemon")
+
+
+@dataclass
+class RunStats:
+    """What the daemon measured (times in seconds); ``processing`` and ``age`` hold one value per frame."""
+
+    processing: array = field(default_factory=lambda: array("d"))
+    age: array = field(default_factory=lambda: array("d"))
+    deadline_misses: int = 0
+    reconnects: int = 0
+    config_changes: int = 0
+    data_frames: int = 0
+    started: float = field(default_factory=time.monotonic)
+
+    def percentiles(self) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for name, values in (("processing", self.processing), ("age", self.age)):
+            a = np.frombuffer(values, dtype=float) if len(values) else np.array([math.nan])
+            out[f"{name}_median_ms"] = float(np.median(a) * 1e3)
+            out[f"{name}_p99_ms"] = float(np.percentile(a, 99) * 1e3)
+            out[f"{name}_max_ms"] = float(np.max(a) * 1e3)
+        return out
+
+
+class Daemon:
+    """One stream, its pipeline, metrics and sinks. Build it, then ``await run()``."""
+
+    def __init__(self, config: ServiceConfig) -> None:
+        self.config = config
+        self.pipeline = Pipeline(config)
+        self.metrics = Metrics(config.timing.deadline_s or 1.0 / 60.0)
+        self.stats = RunStats()
+        self.gate = StaleGate(config.timing.stale_after_s)
+        self.pending: deque[tuple[Any, Any, int]] = deque()
+        self.client: Any = None
+        self.workers: list[SinkWorker] = []
+        self.viewer_worker: SinkWorker | None = None
+        self.file_worker: SinkWorker | None = None
+        self.web_viewer: Any = None
+        self.metrics_port: int | None = None
+        self.summary = Summary(enabled=config.outputs.summary)
+        self._bound_cfg: Any = None
+        self._cfg_key: Any = None
+        self._drain_scheduled = False
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._stop = asyncio.Event()
+        self._streamed_before = False
+        self._decoded_seen = 0
+        self._errors_seen: dict[str, int] = {}
+        self.deadline_s = self.metrics.deadline_s
+
+    # ------------------------------------------------------------------------------ set-up and teardown
+
+    def _open_outputs(self) -> None:
+        out = self.config.outputs
+        if out.metrics:
+            host, port = parse_host_port(out.metrics, "metrics")
+            self.metrics_port = self.metrics.serve(host, port)
+            log.info("metrics on http://%s:%d/metrics", host, self.metrics_port)
+        if out.rrd or out.grpc or out.viewer:
+            from dse_stream.service.viewer import RerunSink, WebViewer
+
+            grpc = out.grpc
+            if out.viewer:
+                self.web_viewer = WebViewer("127.0.0.1", out.viewer_port, out.viewer_port + 786)
+                if not self.web_viewer.wait_ready():
+                    log.warning("the rerun web viewer did not start; continuing without it")
+                else:
+                    grpc = grpc or self.web_viewer.grpc_url
+                    log.info("rerun web viewer on %s", self.web_viewer.web_url)
+            sink = RerunSink(rrd=out.rrd, grpc=grpc)
+            self.viewer_worker = SinkWorker("viewer", sink, out.queue_size,
+                                            on_drop=self.metrics.sink_dropped.labels("viewer").inc)
+            self.workers.append(self.viewer_worker)
+        if out.out:
+            self.file_worker = SinkWorker("file", EstimateFile(out.out), out.queue_size,
+                                          on_drop=self.metrics.sink_dropped.labels("file").inc)
+            self.workers.append(self.file_worker)
+
+    def _close_outputs(self) -> None:
+        for w in self.workers:
+            w.close()
+        if self.web_viewer is not None:
+            self.web_viewer.close()
+        self.metrics.close()
+
+    # ------------------------------------------------------------------------------ client callbacks
+
+    def on_state(self, state: str, detail: str) -> None:
+        self.metrics.set_connection(state)
+        if state == "streaming":
+            if self._streamed_before:
+                self.stats.reconnects += 1
+                self.metrics.reconnects.inc()
+                log.warning("reconnected (%s): filters restart from the next good frames", detail)
+                self.pipeline.reset()
+                self.gate.reset()
+                self.metrics.reinitialised.inc()
+            self._streamed_before = True
+        elif state == "backoff":
+            log.warning("link down: %s", detail)
+
+    def on_frame(self, frame: Any, cfg: Any, recv_ns: int) -> None:
+        self.pending.append((frame, cfg, recv_ns))
+        if not self._drain_scheduled:
+            self._drain_scheduled = True
+            assert self._loop is not None
+            self._loop.call_soon(self._drain)
+
+    # ------------------------------------------------------------------------------ the per-frame path
+
+    def _rebind(self, cfg: Any) -> None:
+        key = _config_key(cfg)
+        if key == self._cfg_key:
+            self._bound_cfg = cfg
+            return
+        first = self._cfg_key is None
+        self._cfg_key = key
+        self._bound_cfg = cfg
+        binding = self.pipeline.bind(cfg)
+        self.gate.reset()
+        if not first:
+            self.stats.config_changes += 1
+            self.metrics.config_changes.inc()
+            log.warning("configuration changed: channels re-bound, filters restart")
+        self.metrics.reinitialised.inc()
+        for path, reason in binding.problems:
+            log.error("cannot bind %s: %s", path, reason)
+        gens = binding.generators
+        log.info("bound %d generator(s) at %.6g frames/s: %s", len(gens), binding.data_rate,
+                 ", ".join(f"{g.name} (block {g.block}, filters {', '.join(f.name for f in g.spec.filters)})"
+                           for g in gens) or "none")
+        self.deadline_s = self.config.timing.deadline_s or binding.period_s
+        if not math.isclose(self.deadline_s, self.metrics.deadline_s):
+            log.warning("deadline %.4f s (frame period) differs from the histogram edge %.4f s",
+                        self.deadline_s, self.metrics.deadline_s)
+        self.metrics.deadline.set(self.deadline_s)
+        self.metrics.generators_bound.set(len(gens))
+        self.metrics.bind_generators((g.name, f.name) for g in gens for f in g.spec.filters)
+        if self.viewer_worker is not None:
+            from dse_stream.service.viewer import ViewerLayout
+
+            filters = tuple(dict.fromkeys(f.name for g in gens for f in g.spec.filters))
+            self.viewer_worker.put(ViewerLayout(tuple(g.name for g in gens), filters, self.deadline_s))
+
+    def _drain(self) -> None:
+        self._drain_scheduled = False
+        while self.pending:
+            frame, cfg, recv_ns = self.pending.popleft()
+            try:
+                self._handle(frame, cfg, recv_ns)
+            except Exception:  # never let one frame end the service
+                log.exception("frame at %s could not be processed", getattr(frame, "time", "?"))
+        self._sync_decoder()
+
+    def _handle(self, frame: Any, cfg: Any, recv_ns: int) -> None:
+        self.stats.data_frames += 1
+        self.metrics.data_frames.inc()
+        if cfg is not self._bound_cfg:
+            self._rebind(cfg)
+        start_ns = time.time_ns()
+        age = start_ns / 1e9 - frame.time.seconds
+        if self.gate.is_stale(age, newer_waiting=bool(self.pending)):
+            outcome = self.pipeline.skip(frame)
+            self._count_drop(outcome)
+            self._count_gap(outcome)
+            return
+        outcome = self.pipeline.process(frame)
+        est_ns = time.time_ns()
+        if outcome.status != "processed":
+            self._count_drop(outcome)
+            return
+        self._publish(outcome)
+        pub_ns = time.time_ns()
+        processing = (pub_ns - recv_ns) / 1e9
+        data_age = pub_ns / 1e9 - outcome.t
+        m = self.metrics
+        m.frames_processed.inc()
+        m.observe_stage("queue", (start_ns - recv_ns) / 1e9)
+        m.observe_stage("estimate", (est_ns - start_ns) / 1e9)
+        m.observe_stage("publish", (pub_ns - est_ns) / 1e9)
+        m.processing.observe(processing)
+        m.data_age.observe(data_age)
+        self._count_gap(outcome)
+        if processing > self.deadline_s:
+            self.stats.deadline_misses += 1
+            m.deadline_misses.inc()
+        self.stats.processing.append(processing)
+        self.stats.age.append(data_age)
+        if self.viewer_worker is not None:
+            from dse_stream.service.viewer import ViewerFrame
+
+            self.viewer_worker.put(ViewerFrame(outcome, processing))
+
+    def _count_gap(self, outcome: FrameOutcome) -> None:
+        if outcome.missing_before:
+            self.metrics.gaps.inc()
+            self.metrics.frames_missing.inc(outcome.missing_before)
+
+    def _count_drop(self, outcome: FrameOutcome) -> None:
+        m = self.metrics
+        {"skipped": m.frames_skipped, "duplicate": m.frames_duplicate, "out_of_order": m.frames_out_of_order,
+         "unbound": m.frames_unbound}[outcome.status].inc()
+
+    def _publish(self, outcome: FrameOutcome) -> None:
+        m = self.metrics
+        for gf in outcome.generators:
+            if not gf.measurement.valid:
+                m.count_invalid(gf.generator)
+            m.publish_truth(gf.generator, gf.measurement.truth)
+            for e in gf.estimates:
+                m.publish_estimate(e.generator, e.filter, e.mean, e.var, e.nis, e.mse)
+        if self.file_worker is not None and any(gf.estimates for gf in outcome.generators):
+            self.file_worker.put(outcome)
+
+    def _sync_decoder(self) -> None:
+        """Moves the decoder's counts (frames decoded, errors by kind) into the metrics."""
+        if self.client is None:
+            return
+        dec = self.client.decoder
+        decoded = int(dec.frames_decoded)
+        if decoded > self._decoded_seen:
+            n = decoded - self._decoded_seen
+            self.metrics.frames_decoded.inc(n)
+            self.metrics.frames_received.inc(n)
+            self._decoded_seen = decoded
+        for kind, count in dec.errors.items():
+            seen = self._errors_seen.get(kind, 0)
+            if count > seen:
+                self.metrics.rejected(kind, count - seen)
+                self._errors_seen[kind] = count
+
+    # ------------------------------------------------------------------------------ main
+
+    async def _ticker(self) -> None:
+        while True:
+            await asyncio.sleep(1.0)
+            self._sync_decoder()
+            self.summary.update(self)
+
+    async def run(self) -> int:
+        """Connects and estimates until ``duration_s`` passes or SIGINT/SIGTERM; returns the exit code 0."""
+        from dse_stream.c37118.aio import PdcClient
+        from dse_stream.estimation.registry import warm_up
+
+        self._loop = asyncio.get_running_loop()
+        took = warm_up()
+        log.info("filters ready (%.2f s to compile or load their kernels)", took)
+        self._open_outputs()
+        pmu = self.config.pmu
+        self.client = PdcClient(
+            pmu.host, pmu.port, transport=pmu.transport, idcode=pmu.idcode, udp_host=pmu.udp_host,
+            udp_port=pmu.udp_port, config_kind=pmu.config_kind if pmu.config_kind in (2, 3) else 2,
+            on_frame=self.on_frame, on_state=self.on_state,
+        )
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError):
+                self._loop.add_signal_handler(sig, self._stop.set)
+        client_task = asyncio.create_task(self.client.run(), name="pdc-client")
+        ticker = asyncio.create_task(self._ticker(), name="ticker")
+        stopper = asyncio.create_task(self._stop.wait())
+        try:
+            waits = {client_task, stopper}
+            await asyncio.wait(waits, timeout=self.config.duration_s, return_when=asyncio.FIRST_COMPLETED)
+            if client_task.done() and client_task.exception() is not None:
+                log.error("the PDC client stopped: %s", client_task.exception())
+        finally:
+            for task in (client_task, ticker, stopper):
+                task.cancel()
+            for task in (client_task, ticker, stopper):
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await task
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                with contextlib.suppress(NotImplementedError, RuntimeError):
+                    self._loop.remove_signal_handler(sig)
+            self._drain()
+            self._sync_decoder()
+            self.summary.close(self)
+            self._close_outputs()
+            log.info("final %s", json.dumps(self.report()))
+        return 0
+
+    def report(self) -> dict[str, Any]:
+        """The run's accounting and timing figures (also logged as one JSON line at exit)."""
+        c = self.pipeline.counts
+        dec = self.client.decoder if self.client is not None else None
+        out: dict[str, Any] = {
+            "data_frames": self.stats.data_frames,
+            "processed": c.processed, "skipped": c.skipped, "duplicate": c.duplicate,
+            "out_of_order": c.out_of_order, "unbound": c.unbound, "gaps": c.gaps, "missing": c.missing,
+            "invalid": c.invalid, "lost": c.lost, "filter_errors": c.filter_errors,
+            "first_t": c.first_t, "last_t": c.last_t,
+            "reconnects": self.stats.reconnects, "config_changes": self.stats.config_changes,
+            "decoded": int(dec.frames_decoded) if dec else 0,
+            "rejected": dict(dec.errors) if dec else {},
+            "deadline_s": self.deadline_s, "deadline_misses": self.stats.deadline_misses,
+            "sink_dropped": {w.name: w.dropped for w in self.workers},
+            "mse": self.mse_table(),
+        }
+        out.update(self.stats.percentiles())
+        return out
+
+    def mse_table(self) -> dict[str, dict[str, list[float]]]:
+        """Running MSE per generator and filter (states in STATE_NAMES order)."""
+        table: dict[str, dict[str, list[float]]] = {}
+        for tr in self.pipeline.tracks:
+            for name, acc in tr.sq_sum.items():
+                n = tr.n_scored.get(name, 0)
+                if n:
+                    table.setdefault(tr.bound.name, {})[name] = [float(v) for v in acc / n]
+        return table
+
+
+def _config_key(cfg: Any) -> Any:
+    """What makes two configuration frames bind the same way (blocks, channels, rate, CFGCNT)."""
+    return (getattr(cfg, "data_rate", None), tuple(
+        (p.idcode, p.station, tuple(ch.name for ch in p.phasors), tuple(ch.name for ch in p.analogs), p.cfgcnt)
+        for p in cfg.pmus))
+
+
+def run(config: ServiceConfig) -> int:
+    """Runs the daemon to completion in a fresh event loop; returns the process exit code."""
+    return asyncio.run(Daemon(config).run())

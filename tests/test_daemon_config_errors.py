@@ -1,0 +1,160 @@
+"""The daemon's configuration: every problem is reported with its key path before anything connects,
+the defaults need no file, and binding finds the channels of an emulator-shaped stream."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+
+import pytest
+from daemon_support import wscc_config
+from external_tools import ROOT
+
+from dse_stream.estimation.model import WSCC_GENERATORS
+from dse_stream.service.config import ConfigError, bind, load_config, parse_config
+
+
+def problems_of(data: dict) -> dict[str, str]:
+    with pytest.raises(ConfigError) as info:
+        parse_config(data)
+    return dict(info.value.problems)
+
+
+def test_defaults_need_no_file_and_bind_every_wscc_block_with_bases_from_the_bus_kv():
+    cfg = load_config(None)
+    assert (cfg.pmu.host, cfg.pmu.port, cfg.pmu.transport, cfg.pmu.idcode) == ("127.0.0.1", 4712, "tcp", 1)
+    assert cfg.noise.kind == "preset" and cfg.noise.preset == "paper"
+    binding = bind(cfg, wscc_config())
+    assert binding.problems == ()
+    assert [g.name for g in binding.generators] == ["gen1", "gen2", "gen3"]
+    gen2 = binding.generators[1]
+    assert gen2.spec.machine == WSCC_GENERATORS[2]
+    assert gen2.spec.kv == 18.0
+    assert math.isclose(gen2.spec.v_base, 18e3 / math.sqrt(3))
+    assert math.isclose(gen2.spec.i_base, 100e6 / (math.sqrt(3) * 18e3))
+    assert [f.kind for f in gen2.spec.filters] == ["ukf", "enkf", "gsukf"]
+    assert gen2.has_truth and None not in gen2.truth_index
+    assert binding.data_rate == 60.0
+
+
+def test_every_problem_is_reported_with_its_key_path_at_once():
+    found = problems_of({
+        "pmu": {"port": 70000, "transport": "carrier-pigeon", "colour": "red"},
+        "timing": {"init_frames": 0},
+        "outputs": {"metrics": "localhost", "out": "est.xlsx"},
+        "filters": {"ukf": {"q": [1e-6, 1e-6]}, "enkf": {"ensemble": 1}, "mystery": {}},
+        "generator": [
+            {"name": "gen2", "machine": {"preset": "gen2", "H": -1.0}, "tm": True},
+            {"name": "plant7"},
+        ],
+    })
+    expected = {
+        "pmu.port": "0..65535",
+        "pmu.transport": "tcp, udp, tcp-udp",
+        "pmu.colour": "unknown key",
+        "timing.init_frames": "1..600",
+        "outputs.metrics": "HOST:PORT",
+        "outputs.out": ".csv or .parquet",
+        "filters.ukf.q": "array of 4",
+        "filters.enkf.ensemble": "2..100000",
+        "filters.mystery.kind": "missing",
+        "generator[0].machine.H": "> 0",
+        "generator[0].tm": "channel name or a finite constant",
+        "generator[1].pmu": "missing",
+        "generator[1].machine": "missing",
+        "generator[1].kv": "missing",
+    }
+    for key, reason in expected.items():
+        assert key in found, f"{key} not reported; got {sorted(found)}"
+        assert reason in found[key], (key, found[key])
+
+
+def test_a_wrong_type_is_named_with_what_was_expected():
+    found = problems_of({"pmu": {"idcode": "one"}, "noise": {"seed": 1.5}, "outputs": {"viewer": "yes"}})
+    assert "must be an integer" in found["pmu.idcode"] and "'one'" in found["pmu.idcode"]
+    assert "must be an integer" in found["noise.seed"]
+    assert "must be a boolean" in found["outputs.viewer"]
+
+
+def test_an_unknown_noise_preset_is_reported_under_noise_model():
+    found = problems_of({"noise": {"model": "purple"}})
+    assert "purple" in found["noise.model"]
+
+
+def test_a_noise_file_that_does_not_exist_is_reported_with_its_path(tmp_path):
+    found = problems_of({"noise": {"model": str(tmp_path / "absent.toml")}})
+    assert "absent.toml" in found["noise.model"]
+
+
+def test_a_file_that_is_not_toml_is_reported_with_its_name(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[pmu\nport = 1\n")
+    with pytest.raises(ConfigError) as info:
+        load_config(bad)
+    assert "bad.toml" in str(info.value) and "not valid TOML" in str(info.value)
+
+
+def test_explicit_generator_binds_by_idcode_with_constant_inputs_and_named_truth():
+    cfg = parse_config({
+        "filters": {"fast": {"kind": "ukf", "r": 2e-4}, "big": {"kind": "enkf", "ensemble": 20, "seed": 3}},
+        "generator": [{"name": "unit_b", "pmu": 12, "machine": "gen2", "kv": 18.0, "tm": 1.63, "efd": "EFD",
+                       "truth": {"delta": "DELTA"}, "filters": ["big"]}],
+    })
+    (g,) = cfg.generators
+    assert g.block_idcode == 12 and g.tm.is_constant and g.tm.constant == 1.63
+    assert [f.name for f in g.filters] == ["big"] and g.filters[0].settings == {"ensemble": 20, "seed": 3}
+    binding = bind(cfg, wscc_config())
+    (b,) = binding.generators
+    assert b.block == 1 and b.tm_index is None and b.efd_index == 1
+    assert b.truth_index == (2, None, None, None)
+
+
+def test_binding_problems_name_the_generator_key_and_what_the_stream_has():
+    cfg = parse_config({"generator": [
+        {"name": "gen2", "current": "IA"},
+        {"name": "gen3", "pmu": "NOPE"},
+        {"name": "gen1", "tm": "PMECH"},
+    ]})
+    binding = bind(cfg, wscc_config())
+    found = dict(binding.problems)
+    assert binding.generators == ()
+    assert "phasors: V, I" in found["generator[0].current"]
+    assert "'NOPE'" in found["generator[1].pmu"] and "GEN1" in found["generator[1].pmu"]
+    assert "PMECH" in found["generator[2].tm"] and "TM" in found["generator[2].tm"]
+
+
+def test_run_command_exits_2_with_the_key_path_on_a_bad_file_before_connecting(tmp_path):
+    bad = tmp_path / "daemon.toml"
+    bad.write_text('[pmu]\ntransport = "smoke"\n[[generator]]\nname = "gen2"\nkv = -1\n')
+    proc = subprocess.run([sys.executable, "-m", "dse_stream.cli", "run", "--config", str(bad)],
+                          capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert proc.returncode == 2, proc.stderr
+    assert "pmu.transport" in proc.stderr and "generator[0].kv" in proc.stderr
+    assert "connecting" not in proc.stderr
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--pmu", "nohost"], "HOST:PORT"),
+    (["--transport", "sctp"], "invalid choice"),
+    (["--idcode", "0"], "1..65534"),
+    (["--duration", "-3"], "> 0"),
+    (["--out", "x.txt"], ".csv or .parquet"),
+    (["--noise", "loud"], "loud"),
+])
+def test_run_command_rejects_a_bad_flag_with_exit_2(args, needle):
+    proc = subprocess.run([sys.executable, "-m", "dse_stream.cli", "run", *args],
+                          capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert proc.returncode == 2, proc.stderr
+    assert needle in proc.stderr
+
+
+def test_every_run_option_has_help_text():
+    proc = subprocess.run([sys.executable, "-m", "dse_stream.cli", "run", "--help"],
+                          capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert proc.returncode == 0
+    for flag in ("--config", "--pmu", "--transport", "--idcode", "--noise", "--metrics", "--rrd", "--viewer",
+                 "--out", "--duration", "--seed"):
+        # each option is followed by its own help sentence, not left bare
+        after = proc.stdout.split(flag, 1)[1].split("\n  --", 1)[0]
+        assert len(after.split()) >= 5, (flag, after)

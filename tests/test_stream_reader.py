@@ -1,0 +1,348 @@
+"""FrameReader and StreamDecoder cut a byte stream into frames whatever the chunking, survive garbage, count
+every
+error by kind with its stream offset, resynchronise on the next SYNC byte, and keep each stream's
+configuration."""
+
+from __future__ import annotations
+
+import struct
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from dse_stream.c37118 import (
+    AnalogChannel,
+    BadSync,
+    C37118Error,
+    Command,
+    CommandFrame,
+    ConfigFrame,
+    ConfigMismatch,
+    CrcMismatch,
+    DataFrame,
+    DataFrameCodec,
+    DigitalWord,
+    Format,
+    FragmentError,
+    FrameReader,
+    FrameSizeOutOfRange,
+    HeaderFrame,
+    MissingConfig,
+    PhasorChannel,
+    PmuConfig,
+    PmuData,
+    Stat,
+    StreamDecoder,
+    Timestamp,
+    Truncated,
+    UnknownIdcode,
+    encode_cfg3_fragments,
+    encode_frame,
+)
+
+T0 = 1_700_000_000
+
+
+def make_config(kind: int = 2, idcode: int = 1, nph: int = 2, cfgcnt: int = 0) -> ConfigFrame:
+    pmus = tuple(
+        PmuConfig(
+            f"GEN{k}", 10 + k, Format(phasor_float=True, polar=False, freq_float=True, analog_float=True),
+            tuple(PhasorChannel(f"P{i}", i % 2 == 1, 1.0) for i in range(nph)),
+            (AnalogChannel("TM", 0, 1.0), AnalogChannel("EFD", 0, 1.0)),
+            (DigitalWord(tuple(f"D{i}" for i in range(16)), 0, 0xFFFF),), 60.0, cfgcnt,
+        )
+        for k in (1, 2)
+    )  # fmt: skip
+    return ConfigFrame(kind, idcode, Timestamp(T0, 0), 1_000_000, 30, pmus)
+
+
+def make_data(cfg: ConfigFrame, i: int) -> DataFrame:
+    blocks = tuple(
+        PmuData(
+            Stat(0), tuple(complex(100 + i, -i) for _ in p.phasors), 60.0 + i / 1000, 0.01, (1.0, 2.0), (i,)
+        )
+        for p in cfg.pmus
+    )
+    return DataFrame(cfg.idcode, Timestamp.from_seconds(T0 + i / 30), blocks)
+
+
+@pytest.fixture(scope="module")
+def stream() -> tuple[ConfigFrame, list[bytes]]:
+    cfg = make_config()
+    frames = [encode_frame(cfg)] + [encode_frame(make_data(cfg, i), cfg) for i in range(10)]
+    frames.insert(3, encode_frame(HeaderFrame(1, Timestamp(T0, 0), "station GEN1..GEN2")))
+    frames.insert(5, encode_frame(CommandFrame(1, Timestamp(T0, 0), Command.SEND_CFG2)))
+    return cfg, frames
+
+
+def test_several_frames_in_one_read(stream) -> None:
+    _, frames = stream
+    reader = FrameReader()
+    assert reader.feed(b"".join(frames)) == frames
+    assert not reader.errors and reader.pending == 0
+
+
+def test_one_frame_across_many_reads(stream) -> None:
+    _, frames = stream
+    reader = FrameReader()
+    out = []
+    for b in b"".join(frames):
+        out += reader.feed(bytes([b]))
+    assert out == frames
+
+
+def test_garbage_between_frames_is_one_counted_error_each_with_its_offset(stream) -> None:
+    _, frames = stream
+    junk = b"\x00\x01junk\xaa\xff\xaa"  # includes false SYNC bytes
+    data = frames[0] + junk + frames[1] + junk + frames[2]
+    reader = FrameReader()
+    out = reader.feed(data)
+    assert [x for x in out if isinstance(x, bytes)] == frames[:3]
+    errors = [x for x in out if isinstance(x, C37118Error)]
+    assert [type(e) for e in errors] == [BadSync, BadSync]
+    assert [e.offset for e in errors] == [len(frames[0]), len(frames[0]) + len(junk) + len(frames[1])]
+    assert reader.errors == {"bad_sync": 2}
+    assert "0x00" in str(errors[0]) and f"offset {len(frames[0])}" in str(errors[0])
+
+
+def test_truncated_frame_followed_by_a_good_one_is_reported_and_the_good_one_kept(stream) -> None:
+    _, frames = stream
+    data = frames[1] + frames[2][:20] + frames[3] + frames[4]
+    reader = FrameReader()
+    out = reader.feed(data)
+    assert [x for x in out if isinstance(x, bytes)] == [frames[1], frames[3], frames[4]]
+    (err,) = [x for x in out if isinstance(x, C37118Error)]
+    assert isinstance(err, CrcMismatch) and err.offset == len(frames[1])
+    assert reader.errors == {"crc_mismatch": 1}
+
+
+def test_framesize_out_of_range_resyncs_without_waiting_for_the_claimed_length(stream) -> None:
+    _, frames = stream
+    reader = FrameReader(max_frame_size=1000)
+    out = reader.feed(b"\xaa\x01\xff\xff" + frames[1])
+    assert isinstance(out[0], FrameSizeOutOfRange) and out[0].offset == 0
+    assert out[1:] == [frames[1]]
+    out = reader.feed(b"\xaa\x01\x00\x05" + frames[2])  # FRAMESIZE 5 < 16
+    assert isinstance(out[0], FrameSizeOutOfRange) and out[1:] == [frames[2]]
+
+
+def test_bad_version_and_frame_type_are_counted_by_kind(stream) -> None:
+    _, frames = stream
+    reader = FrameReader()
+    out = reader.feed(b"\xaa\x03\x00\x20" + frames[1] + b"\xaa\x71\x00\x20" + frames[2])
+    assert [x for x in out if isinstance(x, bytes)] == frames[1:3]
+    assert reader.errors == {"bad_version": 1, "unknown_frame_type": 1}
+
+
+def test_pending_bytes_are_bounded_by_one_frame(stream) -> None:
+    reader = FrameReader(max_frame_size=2000)
+    reader.feed(b"\xaa\x01\x07\xd0")  # claims 2000 bytes
+    for _ in range(100):
+        reader.feed(b"\x00" * 19)
+    assert reader.pending == 1904
+    out = reader.feed(b"\x00" * 200)  # the candidate completes, fails its CRC; the zeros are skipped
+    assert isinstance(out[0], CrcMismatch) and reader.pending == 0
+
+
+def test_stream_ending_inside_a_frame_is_truncated(stream) -> None:
+    _, frames = stream
+    reader = FrameReader()
+    assert reader.feed(frames[1] + frames[2][:30]) == [frames[1]]
+    ((off, err),) = reader.finish()
+    assert isinstance(err, Truncated) and off == err.offset == len(frames[1])
+
+
+def test_frames_behind_a_false_start_at_the_end_are_recovered_on_finish(stream) -> None:
+    _, frames = stream
+    reader = FrameReader()
+    false_start = b"\xaa\x01\x10\x00"  # claims 4096 bytes that never come
+    assert reader.feed(false_start + frames[1]) == []
+    out = reader.finish()
+    assert isinstance(out[0][1], Truncated) and out[0][0] == 0
+    assert out[1] == (len(false_start), frames[1])
+
+
+def test_offsets_are_absolute_across_feeds(stream) -> None:
+    _, frames = stream
+    reader = FrameReader()
+    reader.feed(frames[1])
+    reader.feed(frames[2])
+    out = reader.feed_with_offsets(b"\x55" + frames[3])
+    assert out[0][0] == len(frames[1]) + len(frames[2]) and isinstance(out[0][1], BadSync)
+    assert out[1] == (len(frames[1]) + len(frames[2]) + 1, frames[3])
+
+
+# -------------------------------------------------------------------------------------------------- decoder
+
+
+def test_decoder_keeps_configuration_and_decodes_data(stream) -> None:
+    cfg, frames = stream
+    dec = StreamDecoder()
+    out = dec.feed(b"".join(frames))
+    assert out[0] == cfg and dec.configs == {1: cfg}
+    data = [f for f in out if isinstance(f, DataFrame)]
+    assert [f.pmus[0].digitals for f in data] == [(i,) for i in range(10)]
+    assert data[3] == DataFrameCodec(cfg).decode(frames[frames.index(encode_frame(data[3], cfg))])
+    assert any(isinstance(f, HeaderFrame) and f.text == "station GEN1..GEN2" for f in out)
+    assert any(isinstance(f, CommandFrame) and f.command == Command.SEND_CFG2 for f in out)
+    assert dec.frames_decoded == len(frames) and not dec.errors
+
+
+def test_data_before_configuration_is_a_missing_config_error(stream) -> None:
+    cfg, frames = stream
+    dec = StreamDecoder()
+    out = dec.feed(frames[1] + frames[0] + frames[2])
+    assert isinstance(out[0], MissingConfig) and out[0].offset == 0 and "IDCODE 1" in str(out[0])
+    assert out[1] == cfg and isinstance(out[2], DataFrame)
+    assert dec.errors == {"missing_config": 1}
+
+
+def test_data_of_a_stream_without_configuration_is_an_unknown_idcode(stream) -> None:
+    cfg, frames = stream
+    other = make_config(idcode=2)
+    dec = StreamDecoder()
+    out = dec.feed(frames[0] + encode_frame(make_data(other, 1), other))
+    assert isinstance(out[1], UnknownIdcode) and "IDCODE 2" in str(out[1]) and "known: 1" in str(out[1])
+    assert dec.errors == {"unknown_idcode": 1}
+    assert cfg.pmu(11).station == "GEN1" and cfg.pmu_index(12) == 1
+    with pytest.raises(UnknownIdcode, match="blocks: 11, 12"):
+        cfg.pmu(99)
+
+
+def test_decoded_frames_equal_the_frames_that_were_encoded() -> None:
+    cfg = make_config()
+    blocks = tuple(
+        PmuData(Stat(data_error=1, trigger_reason=12), (1.5 - 2j, 0.25j), 59.875, -0.5, (1.0, 2.0), (7,))
+        for _ in cfg.pmus
+    )
+    frame = DataFrame(1, Timestamp(T0, 123_456, 1_000_000, 4, False, True, False), blocks, version=1)
+    back = DataFrameCodec(cfg).decode(encode_frame(frame, cfg))
+    assert back == frame and hash(back) == hash(frame)
+    assert back.time.quality == 4 and back.time.leap_occurred and back.pmus[0].stat.trigger_reason == 12
+
+
+def test_a_new_configuration_replaces_the_old_one(stream) -> None:
+    cfg, frames = stream
+    cfg3ph = make_config(nph=3, cfgcnt=1)
+    dec = StreamDecoder()
+    out = dec.feed(frames[0] + frames[1] + encode_frame(cfg3ph) + encode_frame(make_data(cfg3ph, 4), cfg3ph))
+    assert len(out[1].pmus[0].phasors) == 2 and len(out[3].pmus[0].phasors) == 3
+    assert dec.configs[1].pmus[0].cfgcnt == 1
+
+
+def test_data_frame_not_matching_its_configuration_is_a_config_mismatch(stream) -> None:
+    cfg, frames = stream
+    other = make_config(nph=1)
+    dec = StreamDecoder()
+    out = dec.feed(frames[0] + encode_frame(make_data(other, 1), other))
+    assert isinstance(out[1], ConfigMismatch) and out[1].offset == len(frames[0])
+    assert "expects" in str(out[1])
+
+
+def test_cfg1_does_not_replace_the_cfg2_that_describes_the_data(stream) -> None:
+    cfg, frames = stream
+    dec = StreamDecoder()
+    dec.feed(frames[0] + encode_frame(make_config(kind=1, nph=4)))
+    assert dec.configs[1] == cfg
+
+
+def test_cfg3_fragments_are_reassembled_and_bad_sequences_reported() -> None:
+    cfg3 = make_config(kind=3, nph=8)
+    frags = encode_cfg3_fragments(cfg3, 120)
+    assert len(frags) > 3
+    dec = StreamDecoder()
+    out = dec.feed(b"".join(frags) + encode_frame(make_data(cfg3, 2), cfg3))
+    assert out[0] == cfg3 and isinstance(out[1], DataFrame)
+    dec2 = StreamDecoder()
+    out = dec2.feed(frags[0] + frags[2])  # fragment 2 missing
+    assert isinstance(out[0], FragmentError) and dec2.errors == {"fragment_error": 1}
+    dec3 = StreamDecoder()
+    dec3.feed(frags[0] + frags[1])
+    (err,) = dec3.finish()
+    assert isinstance(err, FragmentError) and "unfinished" in str(err)
+
+
+def test_udp_style_datagrams_decode_one_by_one(stream) -> None:
+    cfg, frames = stream
+    dec = StreamDecoder()
+    dec.add_config(cfg)
+    frame = dec.decode(frames[2], offset=7)
+    assert isinstance(frame, DataFrame)
+    bad = dec.decode(frames[2][:-1] + b"\x00", offset=7)
+    assert isinstance(bad, C37118Error) and bad.offset == 7
+
+
+# ------------------------------------------------------------------------------------------------ properties
+
+PIECES = st.lists(
+    st.one_of(
+        st.integers(0, 12).map(lambda i: ("frame", i)),
+        st.binary(min_size=1, max_size=40).map(lambda b: ("junk", b)),
+        st.integers(0, 12).map(lambda i: ("cut", i)),
+    ),
+    max_size=25,
+)
+
+
+def _assemble(frames: list[bytes], pieces) -> bytes:
+    out = []
+    for what, x in pieces:
+        if what == "frame":
+            out.append(frames[x % len(frames)])
+        elif what == "cut":
+            f = frames[x % len(frames)]
+            out.append(f[: len(f) // 2])
+        else:
+            out.append(x)
+    return b"".join(out)
+
+
+def _run(data: bytes, cuts: list[int]) -> list:
+    dec = StreamDecoder()
+    out = []
+    prev = 0
+    for c in sorted(set(cuts)) + [len(data)]:
+        out += dec.feed_with_offsets(data[prev:c])
+        prev = c
+    out += dec.finish_with_offsets()
+    return [(o, type(x).__name__, getattr(x, "kind", None), x if not isinstance(x, C37118Error) else None)
+            for o, x in out]  # fmt: skip
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(PIECES, st.data())
+def test_every_chunking_gives_the_same_frames_and_errors(stream, pieces, data) -> None:
+    _, frames = stream
+    blob = _assemble(frames, pieces)
+    cuts = data.draw(st.lists(st.integers(0, len(blob)), max_size=30))
+    assert _run(blob, cuts) == _run(blob, [])
+    assert _run(blob, list(range(len(blob)))) == _run(blob, [])
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.tuples(st.integers(0, 12), st.binary(max_size=30).map(lambda b: b.replace(b"\xaa", b""))),
+                max_size=15))  # fmt: skip
+def test_every_frame_survives_junk_between_frames(stream, items) -> None:
+    _, frames = stream
+    sent = [frames[i % len(frames)] for i, _ in items]
+    blob = b"".join(frames[i % len(frames)] + junk for i, junk in items)
+    reader = FrameReader()
+    got = reader.feed(blob) + [x for _, x in reader.finish()]
+    assert [x for x in got if isinstance(x, bytes)] == sent
+    assert sum(reader.errors.values()) == sum(1 for _, junk in items if junk)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.binary(max_size=600))
+def test_random_bytes_never_raise(blob: bytes) -> None:
+    dec = StreamDecoder()
+    for item in dec.feed(blob) + dec.finish():
+        assert isinstance(item, C37118Error | ConfigFrame | DataFrame | HeaderFrame | CommandFrame)
+
+
+def test_bytes_of_a_valid_header_then_random_body_are_errors_not_exceptions() -> None:
+    body = b"\xaa\x31" + struct.pack(">H", 40) + bytes(range(34))
+    dec = StreamDecoder()
+    out = dec.feed(body)
+    assert all(isinstance(x, C37118Error) for x in out)
