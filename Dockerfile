@@ -18,19 +18,23 @@ ENV VIRTUAL_ENV=/opt/dse-stream \
     PYTHONUNBUFFERED=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     MPLCONFIGDIR=/tmp/matplotlib \
-    NUMBA_CACHE_DIR=/tmp/numba
+    NUMBA_CACHE_DIR=/opt/dse-stream/numba-cache
 
 COPY . /src
 RUN python3 -m venv "$VIRTUAL_ENV" \
     && "$VIRTUAL_ENV/bin/pip" install --no-cache-dir $PIP_INSTALL_ARGS /src \
     && rm -rf /src \
-    && mkdir -p /data /home/dse \
-    && chown 10001:10001 /data /home/dse
+    && mkdir -p /data /home/dse "$NUMBA_CACHE_DIR" \
+    && chown 10001:10001 /data /home/dse "$NUMBA_CACHE_DIR"
 
 # An unprivileged user; /data is where the estimator writes its .rrd and estimate files.
 USER 10001:10001
-# Nobody can answer the Rerun viewer's first-run usage-data question inside a container: opt out.
-RUN rerun analytics disable
+# Compile the filters' and the model's numba kernels now, into the image's cache: a container then starts
+# estimating in seconds instead of compiling for a minute or more (a CPU unlike the build machine's
+# recompiles into the same, writable, cache). Nobody can answer the Rerun viewer's first-run usage-data
+# question inside a container: opt out.
+RUN python -c "from dse_stream.estimation import model, registry; print('numba kernels compiled in %.0f s' % (model.warm_up() + registry.warm_up()))" \
+    && rerun analytics disable
 WORKDIR /data
 VOLUME ["/data"]
 

@@ -1,22 +1,22 @@
-"""Data-frame encode/decode speed: dse_stream.c37118 against pyc37 (pypmu's codec), on the same frames, in
-one run.
+"""Data-frame encode/decode speed: dse_stream.c37118 against pyc37 (pypmu's codec), same frames, one run.
 
     python benchmarks/codec.py [--repeat 31] [--number 2000] [--json FILE]
 
 For each frame the four timings (our decode, pyc37 decode, our encode, pyc37 encode) are the median over
-``--repeat`` runs of ``--number`` calls each, interleaved so that a busy machine slows both codecs alike.
-Ours is the
-compiled ``DataFrameCodec`` (what ``StreamDecoder`` uses once it has the configuration); pyc37's is
-``DataFrame.convert2frame(bytes, cfg)`` and ``DataFrame.convert2bytes()``. Both decoders check the CRC. Before
-timing, each side decodes the other's bytes and the values are compared, so both time the same work.
+``--repeat`` runs of ``--number`` calls each, interleaved so that a busy machine slows both codecs alike; the
+ratios are the medians of the per-run ratios. Ours is the compiled ``DataFrameCodec`` (what ``StreamDecoder``
+uses once it has the configuration); pyc37's is ``DataFrame.convert2frame(bytes, cfg)`` and
+``DataFrame.convert2bytes()``. Both decoders check the CRC. Before timing, each side decodes the other's bytes
+and the values are compared, so both time the same work.
 
-The issue's goal: decode >= 10x faster than pyc37 and <= 2 us for the 1-PMU 4-phasor float frame; encode >=
-5x.
+The issue's goal: decode >= 10x faster than pyc37 and <= 2 us for the 1-PMU 4-phasor float frame; encode
+>= 5x.
 """
 
 from __future__ import annotations
 
 import argparse
+import cmath
 import collections.abc  # noqa: F401  pyc37 does `import collections` then uses collections.abc.Sequence
 import json
 import math
@@ -85,16 +85,20 @@ def _pdc4() -> tuple:
 
 
 def _same_values(ours, theirs_bytes, cfg) -> None:
-    """Cross-check: both codecs agree on the frame before we time them (a benchmark of wrong work is
-    worthless)."""
+    """Cross-check before timing: pyc37's reading of the bytes (phasors as scaled magnitude and angle) agrees
+    with ours, so both codecs time the same work."""
     pyc = PycData.convert2frame(theirs_bytes, cfg)
-    phasors = pyc.get_phasors()
+    phasors = pyc.get_phasors()  # polar, scaled by PHUNIT for integers
     if not isinstance(phasors[0], list):
         phasors = [phasors]
     for block, pyc_ph in zip(ours.pmus, phasors, strict=True):
-        for z, (a, b) in zip(block.phasors, pyc_ph, strict=True):
-            # pyc37 returns raw values: (re, im) or (magnitude, angle), unscaled for integers.
-            assert math.isfinite(z.real) and (abs(z) > 0 or a == b == 0), (z, a, b)
+        for z, (mag, ang) in zip(block.phasors, pyc_ph, strict=True):
+            if not (
+                math.isclose(abs(z), mag, rel_tol=1e-6) and math.isclose(cmath.phase(z), ang, abs_tol=1e-6)
+            ):
+                raise SystemExit(
+                    f"pyc37 reads phasor {mag}/{ang} rad where we read {z}; refusing to benchmark"
+                )
 
 
 def _cpu_model() -> str:
@@ -134,13 +138,19 @@ def run(repeat: int, number: int) -> dict:
                 n = number if name.startswith("ours") else max(1, number // 10)
                 runs[name].append(timeit.timeit(fn, number=n) / n * 1e6)
         med = {k: statistics.median(v) for k, v in runs.items()}
+        # Ratios are the medians of the ratios within each repeat (the four jobs run back to back, a few ms
+        # each), which cancels most of the drift of a shared machine's load between repeats.
         results.append(
             {
                 "frame": label,
                 "bytes": len(frame_bytes),
                 "us": med,
-                "decode_ratio": med["pyc37_decode"] / med["ours_decode"],
-                "encode_ratio": med["pyc37_encode"] / med["ours_encode"],
+                "decode_ratio": statistics.median(
+                    p / o for p, o in zip(runs["pyc37_decode"], runs["ours_decode"], strict=True)
+                ),
+                "encode_ratio": statistics.median(
+                    p / o for p, o in zip(runs["pyc37_encode"], runs["ours_encode"], strict=True)
+                ),
             }
         )
     return {
@@ -150,7 +160,8 @@ def run(repeat: int, number: int) -> dict:
         "cores": os.cpu_count(),
         "repeat": repeat,
         "number": number,
-        "statistic": "median over repeats of the mean time per call, microseconds",
+        "statistic": "us: median over repeats of the mean time per call (microseconds); ratios: median over "
+        "repeats of pyc37 time / our time within the repeat",
         "results": results,
     }
 

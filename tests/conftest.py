@@ -1,10 +1,8 @@
 """Shared fixtures.
 
 ``captures_dir``: the real device captures (``../shared/captures`` next to the repository, or the directory
-named by
-the ``DSE_CAPTURES`` environment variable). They are public sample captures kept outside the repository; a
-test
-that needs them skips with the reason when they are absent.
+named by the ``DSE_CAPTURES`` environment variable). They are public sample captures kept outside the
+repository; a test that needs them skips with the reason when they are absent.
 """
 
 from __future__ import annotations

@@ -17,6 +17,9 @@ import gzip
 import hashlib
 import json
 import math
+import shutil
+import subprocess
+import sys
 from collections import defaultdict
 from pathlib import Path
 
@@ -246,3 +249,27 @@ def test_non_default_udp_port_capture_is_decoded(captures_dir: Path) -> None:
     records = _data(captures_dir, "C37.118_1PMU_UDP_minimal_otherport.pcap")
     assert [r["flow"] for r in records] == ["udp 192.168.0.60:40713 > 192.168.0.10:4712"]
     assert records[0]["item"].idcode == 60
+
+
+@pytest.mark.slow
+def test_fixtures_are_exactly_what_make_fixtures_sh_produces(captures_dir: Path, tmp_path: Path) -> None:
+    """The fixtures come from the recorded command, not from hand edits (needs the same tshark)."""
+    tshark = shutil.which("tshark")
+    if tshark is None:
+        pytest.skip("tshark is not installed (Debian package tshark)")
+    version = subprocess.run([tshark, "--version"], capture_output=True, text=True).stdout.splitlines()[0]
+    recorded = _fixture(CAPTURES[0])["tshark"]
+    if version != recorded:
+        pytest.skip(f"fixtures were made with {recorded!r}, this is {version!r}")
+    env = {
+        "PATH": "/usr/bin:/bin",
+        "OUT": str(tmp_path),
+        "DSE_CAPTURES": str(captures_dir),
+        "PYTHON": sys.executable,
+    }
+    subprocess.run(
+        ["sh", str(FIXTURES / "make_fixtures.sh")], env=env, check=True, capture_output=True, timeout=120
+    )
+    for name in CAPTURES:
+        fixture = Path(name).stem + ".json.gz"
+        assert (tmp_path / fixture).read_bytes() == (FIXTURES / fixture).read_bytes(), fixture

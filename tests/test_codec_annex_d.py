@@ -84,8 +84,7 @@ def test_data_frame_values_match_table_d1(annex_d: dict[str, bytes], cfg2: Confi
     assert isinstance(frame, DataFrame)
     assert frame.idcode == 7734 and frame.version == 1
     # SOC 0x44853600 = 2006-06-06 08:00:00 UTC. The standard's prose says 16,667 us (one frame at 60 Hz) but
-    # its hex
-    # and its CRC encode 0x41B1 = 16,817: the bytes are authoritative.
+    # its hex and its CRC encode 0x41B1 = 16,817: the bytes are authoritative.
     assert frame.time.soc == 1_149_580_800
     assert frame.time.fraction == 16_817
     assert frame.time.seconds == pytest.approx(1_149_580_800.016817, abs=1e-7)

@@ -1,10 +1,8 @@
-"""Frames encoded by pyc37 (pypmu's codec, a second and independent implementation) decode to the values
-pyc37 was
-given, and pyc37 reads back what we encode.
+"""Frames encoded by pyc37 (pypmu's codec, a second and independent implementation) decode to the values pyc37
+was given, and pyc37 reads back what we encode.
 
 pyc37 takes raw wire values (integer counts, radians x 1e-4, mHz deviation); we return engineering units, so
-the
-expected values below apply the standard's scalings to what pyc37 was given.
+the expected values below apply the standard's scalings to what pyc37 was given.
 """
 
 from __future__ import annotations
@@ -42,9 +40,8 @@ def f32(x: float) -> float:
 # pyc37 STAT tuple: (measurement status, sync, sorting, trigger, cfg_change, modified, time_quality, unlocked,
 # trigger_reason)
 STAT_OK = ("ok", True, "timestamp", False, False, False, 0, "<10", 0)
-# Every STAT field set, as a raw word (pyc37's own STAT packing overflows 16 bits with these fields):
-# data error 2, not synced, by arrival, trigger, config change, modified, time quality 5, unlocked 2, reason
-# 9.
+# Every STAT field set, as a raw word (pyc37's own STAT packing overflows 16 bits with these fields): data
+# error 2, not synced, by arrival, trigger, config change, modified, time quality 5, unlocked 2, reason 9.
 STAT_ODD = 0b10_1_1_1_1_1_101_10_1001
 
 

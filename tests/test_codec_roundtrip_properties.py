@@ -1,8 +1,7 @@
 """Property-based checks of the codec (hypothesis).
 
 - Random valid configurations (CFG-1/2/3, both SYNC versions, every FORMAT combination, several PMU blocks)
-round-trip
-  byte-exactly and compare equal after decoding.
+  round-trip byte-exactly and compare equal after decoding.
 - Random data frames, packed here by a small independent packer straight from raw wire values, decode to the
   engineering values the standard defines and re-encode to the same bytes.
 - Truncated, bit-flipped and random bytes never raise anything outside the C37118Error family.
@@ -137,8 +136,7 @@ def configs(draw, kinds=(1, 2, 3)) -> ConfigFrame:
     )
 
 
-# ----------------------------------------------------------------------------------- an independent raw
-# packer
+# ---------------------------------------------------------------------------------- an independent raw packer
 
 
 @st.composite
@@ -241,8 +239,7 @@ def expected_values(p: PmuConfig, kind: int, raw: list) -> tuple:
     return vals[0], phasors, fr, rocof, analogs, vals[i:]
 
 
-# ---------------------------------------------------------------------------------------------------
-# properties
+# ------------------------------------------------------------------------------------------------- properties
 
 
 @SETTINGS

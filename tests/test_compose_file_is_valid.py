@@ -7,6 +7,7 @@ import os
 import re
 import subprocess
 import sys
+import tomllib
 
 import pytest
 from external_tools import ROOT
@@ -124,3 +125,16 @@ def test_python_services_build_from_one_dockerfile_with_the_base_image_argument(
     dockerfile = (ROOT / "Dockerfile").read_text()
     assert re.search(r"^ARG BASE_IMAGE=python:3\.11-slim$", dockerfile, re.M)
     assert re.search(r"^FROM \$\{BASE_IMAGE\}$", dockerfile, re.M)
+
+
+def test_estimator_config_streams_the_dashboard_to_the_viewer_service():
+    services = compose()["services"]
+    mounts = [str(m) for m in services["estimator"]["volumes"]]
+    config_mount = next(m for m in mounts if m.endswith(":/etc/dse-stream/estimator.toml:ro"))
+    assert arg_after(services["estimator"]["command"], "--config") == "/etc/dse-stream/estimator.toml"
+    host_file = ROOT / config_mount.split(":", 1)[0]
+    grpc = tomllib.loads(host_file.read_text())["outputs"]["grpc"]
+    m = re.fullmatch(r"rerun\+http://([a-z]+):(\d+)/proxy", grpc)
+    assert m, grpc
+    assert m.group(1) in services
+    assert m.group(2) == arg_after(services[m.group(1)]["command"], "--port")

@@ -10,6 +10,7 @@ Tracking bounds (documented in docs/operations.md): over a run that starts with 
 from __future__ import annotations
 
 import csv
+import math
 import re
 import signal
 import socket
@@ -198,7 +199,7 @@ def test_metrics_endpoint_parses_and_holds_consistent_counts(runs, transport):
             assert (("filter", flt), ("generator", gen)) in m["dse_nis"]
     delta_est = m["dse_state_estimate"][(("filter", "ukf"), ("generator", "gen2"), ("state", "delta"))]
     delta_true = m["dse_state_truth"][(("generator", "gen2"), ("state", "delta"))]
-    assert abs(delta_est - delta_true) < 0.1
+    assert abs(math.remainder(delta_est - delta_true, 2 * math.pi)) < 0.1  # angles agree modulo 2 pi
 
 
 def test_deadline_miss_ratio_is_reported_and_within_a_generous_bound(runs):

@@ -94,6 +94,14 @@ def test_sixty_frames_per_second_gives_the_standard_fracsec_sequence():
     assert frame_timestamp(0, 59, 60).fraction == 983333
 
 
+def test_time_stamps_do_not_drift_over_an_hour():
+    # each stamp is computed from the frame number, not by adding intervals
+    hour = frame_timestamp(1_700_000_000, 3600 * 60, 60)
+    assert (hour.soc, hour.fraction) == (1_700_003_600, 0)
+    last = frame_timestamp(1_700_000_000, 3600 * 60 - 1, 60)
+    assert (last.soc, last.fraction) == (1_700_003_599, 983333)
+
+
 def test_unoffered_rates_are_refused_with_the_choices():
     with pytest.raises(ValueError, match="choose one of 1, 2, 5, 10, 12, 15, 20, 25, 30, 50, 60, 120, 240"):
         PmuSettings(rate=7)

@@ -1,11 +1,12 @@
 """FrameReader and StreamDecoder cut a byte stream into frames whatever the chunking, survive garbage, count
-every
-error by kind with its stream offset, resynchronise on the next SYNC byte, and keep each stream's
+every error by kind with its stream offset, resynchronise on the next SYNC byte, and keep each stream's
 configuration."""
 
 from __future__ import annotations
 
+import random
 import struct
+import time
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -143,6 +144,22 @@ def test_pending_bytes_are_bounded_by_one_frame(stream) -> None:
     assert reader.pending == 1904
     out = reader.feed(b"\x00" * 200)  # the candidate completes, fails its CRC; the zeros are skipped
     assert isinstance(out[0], CrcMismatch) and reader.pending == 0
+
+
+def test_megabytes_of_junk_pass_in_bounded_memory_and_time(stream) -> None:
+    _, frames = stream
+    rng = random.Random(2)
+    junk = rng.randbytes(4_000_000)
+    reader = FrameReader()
+    start = time.monotonic()
+    got = []
+    for i in range(0, len(junk), 4096):
+        got += reader.feed(junk[i : i + 4096])
+        assert reader.pending <= 65_535 + 4096
+    got += reader.feed(frames[1])
+    got += [x for _, x in reader.finish()]
+    assert time.monotonic() - start < 60  # generous: linear work is ~1 s here; quadratic would be hours
+    assert frames[1] in got and sum(reader.errors.values()) >= 1
 
 
 def test_stream_ending_inside_a_frame_is_truncated(stream) -> None:

@@ -114,8 +114,7 @@ def unpack_time(data: bytes | bytearray | memoryview, time_base: int) -> Timesta
 
 
 def encode_frame(frame: Frame, config: ConfigFrame | None = None) -> bytes:
-    """Encode any frame to bytes (with CHK). Data frames need their ConfigFrame (or use
-    ``DataFrameCodec``)."""
+    """Encode any frame to bytes (with CHK). Data frames need their ConfigFrame (or use DataFrameCodec)."""
     if isinstance(frame, DataFrame):
         if config is None:
             raise MissingConfig(f"encoding a data frame (IDCODE {frame.idcode}) needs its configuration")
@@ -150,9 +149,8 @@ def decode_frame(
 
     config: the ConfigFrame that data frames need (its TIME_BASE also applies to header and command frames).
     time_base: TIME_BASE for the time stamps of header and command frames when no config is given (default
-    1e6).
-    Configuration frames carry their own TIME_BASE. A fragment of a CFG-3 (CONT_IDX != 0) comes back as a
-    ``Cfg3Fragment``. Raises a ``C37118Error`` subclass on any bad input.
+    1e6). Configuration frames carry their own TIME_BASE. A fragment of a CFG-3 (CONT_IDX != 0) comes back as
+    a ``Cfg3Fragment``. Raises a ``C37118Error`` subclass on any bad input.
     """
     try:
         ftype, version, idcode = check_frame(data)

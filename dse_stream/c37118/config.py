@@ -1,6 +1,5 @@
 """Configuration frames: CFG-1 and CFG-2 (fixed 16-byte names) and CFG-3 (length-prefixed UTF-8 names,
-PHSCALE,
-ANSCALE, location, service class, window, group delay, fragmentation by CONT_IDX)."""
+PHSCALE, ANSCALE, location, service class, window, group delay, fragmentation by CONT_IDX)."""
 
 from __future__ import annotations
 
@@ -104,8 +103,7 @@ def _check_counts(p: PmuConfig) -> None:
             raise InvalidField(f"PMU {p.idcode}: a digital word needs 16 names, got {len(d.names)}")
 
 
-# ------------------------------------------------------------------------------------------------ CFG-1,
-# CFG-2
+# ----------------------------------------------------------------------------------------------- CFG-1, CFG-2
 
 
 def decode_cfg12(data: bytes | bytearray | memoryview, kind: int, version: int, idcode: int) -> ConfigFrame:
@@ -124,7 +122,6 @@ def decode_cfg12(data: bytes | bytearray | memoryview, kind: int, version: int, 
         stn_raw, pid, fmt, phn, ann, dgn = r.unpack(_S_PMU12, w + " STN..DGNMR")
         station = _text(stn_raw).rstrip(" \x00")
         nnames = phn + ann + 16 * dgn
-        r.need(0, w)
         if r.pos + 16 * nnames + 4 * (phn + ann + dgn) + 4 > end:
             raise Truncated(
                 f"{w} ({station!r}): {phn} phasors, {ann} analogs, {dgn} digital words need "
@@ -210,8 +207,7 @@ def _encode_cfg12_body(cfg: ConfigFrame) -> bytes:
     return b"".join(out)
 
 
-# ----------------------------------------------------------------------------------------------------------
-# CFG-3
+# ------------------------------------------------------------------------------------------------------ CFG-3
 
 
 def _decode_cfg3_body(
@@ -241,10 +237,7 @@ def _decode_cfg3_body(
         phasors = []
         for i in range(phn):
             mod, ptype, user, scale, angle = r.unpack(_S_PHSCALE, w + " PHSCALE")
-            if ptype & 0xF0:
-                raise InvalidField(
-                    f"{w} phasor {names[i]!r}: PHSCALE type byte 0x{ptype:02X} has reserved bits set"
-                )
+            # (type bits 7-4 are reserved: ignored, and encoded as 0)
             phasors.append(PhasorChannel(names[i], bool(ptype & 8), scale, angle, mod, ptype & 7, user))
         analogs = []
         for i in range(ann):
@@ -323,9 +316,8 @@ def reassemble_cfg3(fragments: Sequence[Cfg3Fragment]) -> ConfigFrame:
     """Join CFG-3 fragments (CONT_IDX 1, 2, ..., 0xFFFF) into one ConfigFrame.
 
     Our reading of the standard (which does not spell it out): every fragment is a complete frame with its own
-    header and CHK; the bodies after CONT_IDX are consecutive slices of the unfragmented CFG-3 body
-    (TIME_BASE ..
-    DATA_RATE) and are joined in CONT_IDX order; IDCODE, SOC and FRACSEC are the same in all fragments.
+    header and CHK; the bodies after CONT_IDX are consecutive slices of the unfragmented CFG-3 body (TIME_BASE
+    .. DATA_RATE) and are joined in CONT_IDX order; IDCODE, SOC and FRACSEC are the same in all fragments.
     """
     if not fragments:
         raise FragmentError("no CFG-3 fragments to reassemble")

@@ -1,12 +1,9 @@
 """The data-frame hot path: ``DataFrameCodec`` compiles one decoder and one encoder per configuration.
 
-For a configuration, the whole data frame (header, every PMU block, CHK) is one precomputed ``struct``
-layout, and
-the conversion to engineering units is generated straight-line Python (one expression per value, constants
-folded
-in), so decoding a frame is one ``unpack``, one CRC and a few arithmetic operations: no per-field loop, no
-lookups.
-The generated source is kept in ``DataFrameCodec.source`` for inspection.
+For a configuration, the whole data frame (header, every PMU block, CHK) is one precomputed ``struct`` layout,
+and the conversion to engineering units is generated straight-line Python (one expression per value, constants
+folded in), so decoding a frame is one ``unpack``, one CRC and a few arithmetic operations: no per-field loop,
+no lookups. The generated source is kept in ``DataFrameCodec.source`` for inspection.
 """
 
 from __future__ import annotations
@@ -16,6 +13,8 @@ import math
 import struct
 import weakref
 from binascii import crc_hqx
+from collections.abc import Callable
+from typing import Any
 
 from .errors import ConfigMismatch, CrcMismatch, InvalidField, Truncated
 from .frames import (
@@ -29,6 +28,8 @@ from .frames import (
     Stat,
     Timestamp,
 )
+
+Buffer = bytes | bytearray | memoryview
 
 INT_MISSING = -32768
 """0x8000, the integer filler for a missing value."""
@@ -46,6 +47,10 @@ def _block_layout(p: PmuConfig) -> str:
     fr = "ff" if f.freq_float else "hh"
     an = ("f" if f.analog_float else "h") * len(p.analogs)
     return "H" + ph + fr + an + "H" * len(p.digitals)
+
+
+# CRC-CCITT over a frame including its CHK is 0 when CHK is right.
+_CRC_LINES = "    if _crc(data, 0xFFFF):\n        raise _crc_error(data)\n"
 
 
 def data_frame_size(config: ConfigFrame) -> int:
@@ -151,8 +156,7 @@ class _Gen:
         size = data_frame_size(self.config)
         src = [
             "def decode(data):",
-            "    if _crc(data, 0xFFFF):",  # CRC-CCITT over a frame including its CHK is 0 when CHK is right
-            "        raise _crc_error(data)",
+            *_CRC_LINES.rstrip("\n").split("\n"),
             "    try:",
             f"        (_sync, _size, _idc, _soc, _fs, {', '.join(names)}, _chk) = _unpack(data)",
             "    except _struct_error:",
@@ -321,13 +325,11 @@ class DataFrameCodec:
 
     ``decode(data) -> DataFrame`` takes one whole frame (CHK checked, FRAMESIZE and IDCODE must match the
     configuration). ``encode(frame) -> bytes``. Both raise ``C37118Error`` subclasses on bad input. ``size``
-    is
-    the FRAMESIZE of every data frame of this configuration.
+    is the FRAMESIZE of every data frame of this configuration.
     """
 
     # Keyed by id(config), not by the config itself: hashing a large frozen configuration on every lookup
-    # would
-    # cost more than the decode. The weak reference drops the entry when the configuration goes away.
+    # would cost more than the decode. The weak reference drops the entry when the configuration goes away.
     _cache: dict[int, tuple[weakref.ref, DataFrameCodec]] = {}
 
     def __init__(self, config: ConfigFrame) -> None:
@@ -348,7 +350,7 @@ class DataFrameCodec:
             gen.consts["_cannot_encode"] = str(e)
             gen.consts["_InvalidField"] = InvalidField
         self.source = dsrc + "\n" + esrc
-        ns: dict[str, object] = {
+        ns: dict[str, Any] = {
             "_unpack": self._struct.unpack,
             "_pack": struct.Struct(">BB" + layout[2:-1]).pack,
             "_crc": crc_hqx,
@@ -377,17 +379,25 @@ class DataFrameCodec:
             **gen.consts,
         }
         # Frozen dataclasses: the decoder fills the instance __dict__ in one step (what __init__ does, minus
-        # the
-        # per-field object.__setattr__ call that would be most of the decode time).
+        # the per-field object.__setattr__ call that would be most of the decode time).
         ns["_set_ts"] = _SET_TS
         ns["_set_pd"] = _SET_PD
         ns["_set_df"] = _SET_DF
         ns["_stats"] = _STATS
         ns["_stat"] = _stat
         ns["_J"] = 1j
+        # The same decoder without its CRC check, for frames a FrameReader has already checked.
+        validated = dsrc.replace("def decode(data):", "def decode_validated(data):", 1).replace(
+            _CRC_LINES, "", 1
+        )
+        self.source += "\n" + validated
         exec(compile(self.source, f"<DataFrameCodec IDCODE {config.idcode}>", "exec"), ns)  # noqa: S102
-        self.decode = ns["decode"]
-        self.encode = ns["encode"]
+        self.decode: Callable[[Buffer], DataFrame] = ns["decode"]
+        """Decode one whole data frame (CHK checked)."""
+        self.decode_validated: Callable[[Buffer], DataFrame] = ns["decode_validated"]
+        """As ``decode``, for a frame whose CHK was already checked (what ``FrameReader`` returns)."""
+        self.encode: Callable[[DataFrame], bytes] = ns["encode"]
+        """Encode a data frame of this configuration (CHK appended)."""
 
     @classmethod
     def for_config(cls, config: ConfigFrame) -> DataFrameCodec:

@@ -1,11 +1,9 @@
 """The one exception family of the C37.118 codec.
 
 Every error says what went wrong and where: ``kind`` is a short snake_case label (used as a metrics label and
-in
-counters), ``offset`` is the byte offset of the offending frame in the stream or file when a stream reader
-found it
-(``None`` when the codec was handed a lone frame), and the message names the field and its position in the
-frame.
+in counters), ``offset`` is the byte offset of the offending frame in the stream or file when a stream reader
+found it (``None`` when the codec was handed a lone frame), and the message names the field and its position
+in the frame.
 """
 
 from __future__ import annotations

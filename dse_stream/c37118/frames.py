@@ -1,16 +1,12 @@
 """Frame types of IEEE C37.118.2 (2011, SYNC version 2) and C37.118-2005 (version 1), as frozen dataclasses.
 
 Values are in engineering units: phasors are complex volts or amperes (after PHUNIT / PHSCALE scaling), FREQ
-is the
-absolute frequency in Hz, ROCOF is in Hz/s, analogs are scaled, digitals are raw 16-bit words. Missing values
-(the
-integer filler 0x8000 or a float NaN on the wire) are NaN.
+is the absolute frequency in Hz, ROCOF is in Hz/s, analogs are scaled, digitals are raw 16-bit words. Missing
+values (the integer filler 0x8000 or a float NaN on the wire) are NaN.
 
 The codecs live in ``codec.py`` (``encode_frame``, ``decode_frame``, ``peek_header``), ``config.py``
-(CFG-1/2/3,
-CFG-3 fragments) and ``data.py`` (``DataFrameCodec``, the compiled data-frame hot path); ``encode_frame`` and
-friends
-are also reachable from this module for convenience.
+(CFG-1/2/3, CFG-3 fragments) and ``data.py`` (``DataFrameCodec``, the compiled data-frame hot path);
+``encode_frame`` and friends are also reachable from this module for convenience.
 """
 
 from __future__ import annotations
@@ -58,8 +54,7 @@ class Command(IntEnum):
     EXTENDED = 8
 
 
-# --------------------------------------------------------------------------------------------------- time
-# stamps
+# ------------------------------------------------------------------------------------------------ time stamps
 
 _TQ_LEAP_DIRECTION = 0x40  # 1 = the pending leap second is deleted, 0 = added
 _TQ_LEAP_OCCURRED = 0x20
@@ -73,11 +68,9 @@ class Timestamp:
     """SOC + FRACSEC: ``seconds = soc + fraction / time_base``.
 
     soc: UNIX seconds (uint32). fraction: FRACSEC bits 23-0, counts of 1/time_base s (the full 24 bits are
-    kept,
-    TIME_BASE may be up to 16,777,215). quality: message time quality code, FRACSEC bits 27-24 (0 = locked to
-    UTC,
-    0xF = fault). leap_direction: bit 30 (True = the pending leap second is deleted). leap_occurred: bit 29.
-    leap_pending: bit 28.
+    kept, TIME_BASE may be up to 16,777,215). quality: message time quality code, FRACSEC bits 27-24 (0 =
+    locked to UTC, 0xF = fault). leap_direction: bit 30 (True = the pending leap second is deleted).
+    leap_occurred: bit 29. leap_pending: bit 28.
     """
 
     soc: int
@@ -120,8 +113,8 @@ class Timestamp:
 
     @classmethod
     def from_seconds(cls, t: float, time_base: int = DEFAULT_TIME_BASE, quality: int = 0) -> Timestamp:
-        """UNIX seconds -> Timestamp; the fraction is rounded to the nearest count (a full second carries
-        into soc)."""
+        """UNIX seconds -> Timestamp; the fraction is rounded to the nearest count (a full second carries into
+        soc)."""
         soc = math.floor(t)
         fraction = round((t - soc) * time_base)
         if fraction >= time_base:
@@ -162,24 +155,21 @@ class Stat(int):
     """The 16-bit STAT word of one PMU block, with a property per field (Table 7 of C37.118.2-2011).
 
     ``Stat(0x8000)`` wraps a raw word; ``Stat(data_error=2, trigger=True, trigger_reason=9)`` builds one from
-    fields
-    (keywords are OR-ed into the first argument).
+    fields (keywords are OR-ed into the first argument).
 
     - data_error (bits 15-14): 0 good, 1 PMU error (no information about data), 2 PMU in test mode or absent
-    data
-      tags inserted (do not use values), 3 PMU error (do not use values).
+      data tags inserted (do not use values), 3 PMU error (do not use values).
     - sync_error (bit 13): True = PMU not synchronised to UTC.
     - sorting (bit 12): True = data sorted by arrival, False = by time stamp.
     - trigger (bit 11): PMU trigger detected.
     - config_change (bit 10): configuration will change within a minute.
     - data_modified (bit 9): data modified by post-processing.
     - time_quality (bits 8-6): PMU time quality code (0 = not used, 1 = max time error < 100 ns, ... 7 = > 10
-    ms).
+      ms).
     - unlocked_time (bits 5-4): 0 locked or unlocked < 10 s, 1 10-100 s, 2 100-1000 s, 3 > 1000 s.
     - trigger_reason (bits 3-0): 0 manual, 1 magnitude low, 2 magnitude high, 3 phase-angle diff, 4 frequency
-    high or
-      low, 5 df/dt high, 6 reserved, 7 digital, 8-15 user defined.
-    (Bits 8-4 were reserved in the 2005 standard.)
+      high or low, 5 df/dt high, 6 reserved, 7 digital, 8-15 user defined. (Bits 8-4 were reserved in the 2005
+      standard.)
     """
 
     __slots__ = ()
@@ -247,8 +237,7 @@ class Stat(int):
         return f"Stat(0x{int(self):04X})"
 
 
-# ------------------------------------------------------------------------------------------------
-# configuration
+# ---------------------------------------------------------------------------------------------- configuration
 
 
 @dataclass(frozen=True, slots=True)
@@ -272,14 +261,12 @@ class Format:
 class PhasorChannel:
     """One phasor channel.
 
-    name: CHNAM. current: True for a current phasor (amperes), False for voltage (volts).
-    scale: for CFG-1/CFG-2, the PHUNIT conversion factor in V or A per bit (a multiple of 1e-5, applied to
-    integer
+    name: CHNAM. current: True for a current phasor (amperes), False for voltage (volts). scale: for
+    CFG-1/CFG-2, the PHUNIT conversion factor in V or A per bit (a multiple of 1e-5, applied to integer
     phasors only, ignored for float phasors as the standard says); for CFG-3, the PHSCALE magnitude factor Y
-    (float32), applied to integer and float phasors alike.
-    CFG-3 only: angle_offset (PHSCALE angle adjustment, radians, added to every angle), modification (16-bit
-    data-modification flags), component (phasor type bits 2-0: 0 zero, 1 positive, 2 negative sequence, 4/5/6
-    phase A/B/C), user (the user-designation byte).
+    (float32), applied to integer and float phasors alike. CFG-3 only: angle_offset (PHSCALE angle adjustment,
+    radians, added to every angle), modification (16-bit data-modification flags), component (phasor type bits
+    2-0: 0 zero, 1 positive, 2 negative sequence, 4/5/6 phase A/B/C), user (the user-designation byte).
     """
 
     name: str
@@ -295,9 +282,8 @@ class PhasorChannel:
 class AnalogChannel:
     """One analog channel.
 
-    name: CHNAM. kind: ANUNIT high byte (0 single point-on-wave, 1 RMS, 2 peak, 65-255 user defined).
-    scale: CFG-1/CFG-2: the signed 24-bit ANUNIT word, applied as a factor to integer analogs (ignored for
-    float
+    name: CHNAM. kind: ANUNIT high byte (0 single point-on-wave, 1 RMS, 2 peak, 65-255 user defined). scale:
+    CFG-1/CFG-2: the signed 24-bit ANUNIT word, applied as a factor to integer analogs (ignored for float
     analogs); CFG-3: ANSCALE magnitude factor M (float32) applied to all analogs as ``M * x + offset``.
     offset: CFG-3 only, ANSCALE offset B.
     """
@@ -326,9 +312,9 @@ INFINITY = math.inf
 class PmuConfig:
     """One PMU block of a configuration frame.
 
-    fnom: nominal frequency in Hz (50.0 or 60.0). cfgcnt: configuration change count.
-    CFG-3 extras (ignored by CFG-1/2): g_pmu_id (16 bytes), lat/lon (degrees WGS 84) and elev (m) (infinity =
-    unspecified, as the standard says), svc_class ('M' or 'P'), window and grp_dly (microseconds, signed).
+    fnom: nominal frequency in Hz (50.0 or 60.0). cfgcnt: configuration change count. CFG-3 extras (ignored by
+    CFG-1/2): g_pmu_id (16 bytes), lat/lon (degrees WGS 84) and elev (m) (infinity = unspecified, as the
+    standard says), svc_class ('M' or 'P'), window and grp_dly (microseconds, signed).
     """
 
     station: str
@@ -353,8 +339,8 @@ class ConfigFrame:
     """CFG-1 (kind 1: what the PMU can send), CFG-2 (kind 2: what it sends) or CFG-3 (kind 3: extended).
 
     time_base: TIME_BASE (fraction counts per second, up to 16,777,215). data_rate: DATA_RATE, frames per
-    second
-    when positive, seconds per frame when negative. pmus: one PmuConfig per PMU block, in data-frame order.
+    second when positive, seconds per frame when negative. pmus: one PmuConfig per PMU block, in data-frame
+    order.
     """
 
     kind: int
@@ -393,8 +379,7 @@ class ConfigFrame:
         )
 
 
-# ------------------------------------------------------------------------------------------------- data,
-# others
+# ----------------------------------------------------------------------------------------------- data, others
 
 
 @dataclass(
@@ -404,8 +389,7 @@ class PmuData:
     """One PMU block of a data frame, in engineering units.
 
     phasors: complex V or A, one per configured phasor. freq: absolute Hz. rocof: Hz/s. analogs: scaled
-    floats.
-    digitals: 16-bit words. Missing values are NaN.
+    floats. digitals: 16-bit words. Missing values are NaN.
     """
 
     stat: Stat
@@ -460,9 +444,9 @@ class CommandFrame:
 class Cfg3Fragment:
     """One frame of a fragmented CFG-3 (CONT_IDX != 0), as ``decode_frame`` returns it.
 
-    cont_idx: 1 = first, 2..65534 = following, 0xFFFF = last. payload: this fragment's share of the CFG-3
-    body (the
-    bytes after CONT_IDX and before CHK). ``StreamDecoder`` reassembles them; so does ``reassemble_cfg3``.
+    cont_idx: 1 = first, 2..65534 = following, 0xFFFF = last. payload: this fragment's share of the CFG-3 body
+    (the bytes after CONT_IDX and before CHK). ``StreamDecoder`` reassembles them; so does
+    ``reassemble_cfg3``.
     """
 
     idcode: int
@@ -488,8 +472,7 @@ _CODEC_NAMES = {
 
 def __getattr__(name: str) -> Any:
     # The codecs import the dataclasses above; expose them here lazily so `from .frames import encode_frame`
-    # works
-    # without a circular import.
+    # works without a circular import.
     if name in _CODEC_NAMES:
         import importlib
 

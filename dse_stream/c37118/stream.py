@@ -1,8 +1,7 @@
 """Byte-stream side of the codec (sans-IO): cut a TCP byte stream (or a raw capture file) into frames.
 
 ``FrameReader`` finds, validates and returns whole frames as bytes; ``StreamDecoder`` decodes them, keeping
-the
-latest configuration of every stream so that data frames can be decoded, and reassembling CFG-3 fragments.
+the latest configuration of every stream so that data frames can be decoded, and reassembling CFG-3 fragments.
 Neither does any I/O: feed them bytes from wherever they come.
 """
 
@@ -48,8 +47,7 @@ class FrameReader:
     """Cut a byte stream into validated frames.
 
     ``feed(chunk)`` returns, in stream order, each whole frame (``bytes``, SYNC/FRAMESIZE/CHK checked) and
-    each
-    error (a ``C37118Error`` with ``.offset`` = absolute byte offset in the stream).
+    each error (a ``C37118Error`` with ``.offset`` = absolute byte offset in the stream).
 
     Guarantees:
 
@@ -57,17 +55,16 @@ class FrameReader:
       every loss of sync is reported once, as one error at the offset where it happened (the bytes skipped
       while resynchronising are part of that error), and counted in ``errors`` by kind;
     - the output does not depend on how the bytes are chunked: a decision is taken only when the bytes it
-    needs
-      have all arrived, so feeding byte by byte or all at once gives the same frames and errors;
+      needs have all arrived, so feeding byte by byte or all at once gives the same frames and errors;
     - memory is bounded by one maximum frame (``max_frame_size`` <= 65,535) plus the chunk being fed; nothing
-    is
-      allocated from a length read off the wire beyond that bound;
-    - time is linear in the bytes fed: every byte is scanned for SYNC once, a whole frame is copied once, and
+      is allocated from a length read off the wire beyond that bound;
+    - time is linear in the bytes fed (crafted input aside): every byte is scanned for SYNC once, a whole
+      frame is copied once, and
       a CRC is computed only over a candidate whose header is plausible (0xAA, a valid type/version byte, a
       FRAMESIZE in range). A candidate that fails its CRC is rescanned from its second byte so that a good
-      frame
-      hidden behind a truncated one is not lost; that rescan costs at most ``max_frame_size`` bytes per false
-      candidate, which only crafted input produces in bulk (lower ``max_frame_size`` to bound it further).
+      frame hidden behind a truncated one is not lost; that rescan costs at most ``max_frame_size`` bytes per
+      false candidate, which only crafted input produces in bulk (lower ``max_frame_size`` to bound it
+      further).
     """
 
     def __init__(self, max_frame_size: int = MAX_FRAME_SIZE) -> None:
@@ -104,8 +101,8 @@ class FrameReader:
         return self._scan(eof=False)
 
     def finish(self) -> list[tuple[int, bytes | C37118Error]]:
-        """End of stream: what is left becomes frames (found behind a false start that can never complete)
-        and errors (a frame cut short is ``Truncated``), with their offsets. The reader can then take a new
+        """End of stream: what is left becomes frames (found behind a false start that can never complete) and
+        errors (a frame cut short is ``Truncated``), with their offsets. The reader can then take a new
         stream."""
         out = self._scan(eof=True)
         self._lost = False
@@ -221,7 +218,7 @@ class StreamDecoder:
             if isinstance(item, C37118Error):
                 out.append((off, item))
                 continue
-            res = self.decode(item, off)
+            res = self._decode(item, off, True)
             if res is not None:
                 out.append((off, res))
         return out
@@ -256,9 +253,13 @@ class StreamDecoder:
         """Decode one whole frame (e.g. a UDP datagram) with the tracked configurations.
 
         Returns the frame, a ``C37118Error`` (counted in ``errors``, ``.offset`` set to ``offset``), or None
-        for
-        a CFG-3 fragment that does not complete a configuration yet.
+        for a CFG-3 fragment that does not complete a configuration yet.
         """
+        return self._decode(frame, offset, False)
+
+    def _decode(
+        self, frame: bytes | bytearray | memoryview, offset: int | None, validated: bool
+    ) -> Frame | C37118Error | None:
         try:
             if len(frame) >= 6 and frame[0] == SYNC_BYTE and not frame[1] & 0xF0:  # data frame: the hot path
                 idcode = (frame[4] << 8) | frame[5]
@@ -273,7 +274,7 @@ class StreamDecoder:
                             )
                         raise MissingConfig(f"data frame with IDCODE {idcode} before any configuration frame")
                     codec = self._codecs[idcode] = DataFrameCodec.for_config(config)
-                result: Frame | None = codec.decode(frame)
+                result: Frame | None = codec.decode_validated(frame) if validated else codec.decode(frame)
             else:
                 result = self._decode_other(frame)
         except C37118Error as err:

@@ -22,6 +22,7 @@ from numba import njit
 from .base import FilterBase, ModelLike
 from .health import MISSING, OUTLIER, REJECTED, RESET
 from .linalg import all_finite, spd_inverse_logdet
+from .model import GeneratorModel, outputs_rows, propagate_rows, substeps
 from .noise import MeasurementNoise
 
 DEFAULT_MEMBERS = 100
@@ -202,6 +203,25 @@ def _matrix_root(A: np.ndarray) -> np.ndarray:
         return np.ascontiguousarray(V * np.sqrt(np.clip(w, 0.0, None))[..., None, :])
 
 
+@njit(cache=True, error_model="numpy")
+def forecast_generator(E, U0, U1, prm, dt, nsub, paper_form, W, LQ, sq, inflation, mean, good,
+                       bad):  # pragma: no cover - jitted
+    """The model's ``propagate_rows`` in place, then ``forecast_noise``, in one call (generator model)."""
+    G, N, n = E.shape
+    flat = E.reshape((G * N, n))
+    propagate_rows(flat, U0, U1, prm, N, dt, nsub, paper_form, flat)
+    forecast_noise(E, W, LQ, sq, inflation, mean, good, bad)
+
+
+@njit(cache=True, error_model="numpy")
+def analysis_generator(E, Zs, U, prm, paper_form, Z, V, LR, R, noise_mean, gate, threshold, nis, mean, good,
+                       bad, status):  # pragma: no cover - jitted
+    """The model's ``outputs_rows``, then ``enkf_analysis``, in one call (generator model)."""
+    G, N, n = E.shape
+    outputs_rows(E.reshape((G * N, n)), U, prm, N, paper_form, Zs.reshape((G * N, Zs.shape[2])))
+    enkf_analysis(E, Zs, Z, V, LR, R, noise_mean, gate, threshold, nis, mean, good, bad, status)
+
+
 class EnsembleKalmanFilter(FilterBase):
     """Stochastic EnKF with ``members`` members per generator (default 100), seeded.
 
@@ -259,6 +279,8 @@ class EnsembleKalmanFilter(FilterBase):
         self._W = np.empty((self.G, self.members, self.n))
         self._V = np.empty((self.G, self.members, self.m))
         self._bad = np.zeros(self.G, dtype=np.bool_)
+        self._Zs = np.empty((self.G, self.members, self.m))
+        self._fused = isinstance(self.model, GeneratorModel)  # one kernel call per predict / update
         self._restart()
 
     @property
@@ -314,17 +336,20 @@ class EnsembleKalmanFilter(FilterBase):
         status[bad] |= RESET
 
     def _predict(self, U0: np.ndarray, U1: np.ndarray, dt: float, qscale: float, status: np.ndarray) -> None:
-        E = self.model.propagate(self._E, U0, U1, dt)
         if self._LQ is not None:
-            W, LQ = self._normals(E.shape[1:], out=self._W), self._LQ
+            W, LQ = self._normals(self._E.shape[1:], out=self._W), self._LQ
         else:
             W = LQ = self._empty
-        forecast_noise(E, W, LQ, np.sqrt(qscale), self.inflation, self._mean, self._good, self._bad)
-        self._E = E
+        if self._fused:
+            mdl = self.model
+            forecast_generator(self._E, U0, U1, mdl.prm, dt, substeps(dt, mdl.max_step), mdl.paper_form, W,
+                               LQ, np.sqrt(qscale), self.inflation, self._mean, self._good, self._bad)
+        else:
+            self._E = np.ascontiguousarray(self.model.propagate(self._E, U0, U1, dt))
+            forecast_noise(self._E, W, LQ, np.sqrt(qscale), self.inflation, self._mean, self._good, self._bad)
         self._after(status)
 
     def _update(self, Z: np.ndarray, U: np.ndarray, status: np.ndarray) -> None:
-        Zs = self.model.measure(self._E, U)
         if self.perturbation == "mixture":
             if self._rngs is None:
                 V = self.noise.sample((self.G, self.members), rng=self.rng)
@@ -333,8 +358,15 @@ class EnsembleKalmanFilter(FilterBase):
             LR = self._empty
         else:
             V, LR = self._normals((self.members, self.m), out=self._V), self._LR
-        enkf_analysis(self._E, Zs, Z, V, LR, self._R, self._noise_mean, self.gate, self.outlier_threshold,
-                      self._nis, self._mean, self._good, self._bad, status)
+        if self._fused:
+            mdl = self.model
+            analysis_generator(self._E, self._Zs, U, mdl.prm, mdl.paper_form, Z, V, LR, self._R,
+                               self._noise_mean, self.gate, self.outlier_threshold, self._nis, self._mean,
+                               self._good, self._bad, status)
+        else:
+            Zs = np.ascontiguousarray(self.model.measure(self._E, U))
+            enkf_analysis(self._E, Zs, Z, V, LR, self._R, self._noise_mean, self.gate, self.outlier_threshold,
+                          self._nis, self._mean, self._good, self._bad, status)
         self._after(status)
 
     def _after(self, status: np.ndarray) -> None:

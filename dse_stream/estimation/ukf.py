@@ -26,6 +26,7 @@ from numba import njit
 from .base import FilterBase, ModelLike
 from .health import MISSING, OUTLIER, RECOVERED, REJECTED, RESET
 from .linalg import all_finite, robust_cholesky, spd_inverse_logdet, symmetrize
+from .model import GeneratorModel, outputs_rows, propagate_rows, substeps
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
@@ -247,6 +248,26 @@ def ut_update(X, Zs, mean, cov, Z, Rk, muk, logw, Wm, Wc, gate, threshold, huber
         good[g] = newx
 
 
+@njit(cache=True, error_model="numpy")
+def predict_generator(mean, cov, gamma, P0, good, X, Y, U0, U1, prm, dt, nsub, paper_form, Wm, Wc, Q,
+                      qscale, status):  # pragma: no cover - jitted
+    """``sigma_points``, the model's ``propagate_rows`` and ``ut_moments`` in one call (generator model)."""
+    G, S, n = X.shape
+    sigma_points(mean, cov, gamma, P0, good, X, status)
+    propagate_rows(X.reshape((G * S, n)), U0, U1, prm, S, dt, nsub, paper_form, Y.reshape((G * S, n)))
+    ut_moments(Y, Wm, Wc, Q, qscale, mean, cov, P0, good, status)
+
+
+@njit(cache=True, error_model="numpy")
+def update_generator(mean, cov, gamma, P0, good, X, Zs, U, prm, paper_form, Z, Rk, muk, logw, Wm, Wc,
+                     gate, threshold, huber_c, nis, status):  # pragma: no cover - jitted
+    """``sigma_points``, the model's ``outputs_rows`` and ``ut_update`` in one call (generator model)."""
+    G, S, n = X.shape
+    sigma_points(mean, cov, gamma, P0, good, X, status)
+    outputs_rows(X.reshape((G * S, n)), U, prm, S, paper_form, Zs.reshape((G * S, Zs.shape[2])))
+    ut_update(X, Zs, mean, cov, Z, Rk, muk, logw, Wm, Wc, gate, threshold, huber_c, nis, good, status)
+
+
 def unscented_weights(n: int, alpha: float, beta: float,
                       kappa: float) -> tuple[np.ndarray, np.ndarray, float]:
     """``(Wm, Wc, gamma)`` of the scaled unscented transform for ``n`` states."""
@@ -282,6 +303,9 @@ class UnscentedKalmanFilter(FilterBase):
         self.alpha, self.beta, self.kappa = float(alpha), float(beta), float(kappa)
         self._Wm, self._Wc, self._gamma = unscented_weights(self.n, self.alpha, self.beta, self.kappa)
         self._X = np.empty((self.G, 2 * self.n + 1, self.n))
+        self._Y = np.empty_like(self._X)
+        self._Zs = np.empty((self.G, 2 * self.n + 1, self.m))
+        self._fused = isinstance(self.model, GeneratorModel)  # one kernel call per predict / update
         self._set_components()
         self._restart()
 
@@ -312,12 +336,24 @@ class UnscentedKalmanFilter(FilterBase):
         self._cov[:] = self._P0
 
     def _predict(self, U0: np.ndarray, U1: np.ndarray, dt: float, qscale: float, status: np.ndarray) -> None:
+        if self._fused:
+            mdl = self.model
+            predict_generator(self._mean, self._cov, self._gamma, self._P0, self._good, self._X, self._Y, U0,
+                              U1, mdl.prm, dt, substeps(dt, mdl.max_step), mdl.paper_form, self._Wm, self._Wc,
+                              self._Q, qscale, status)
+            return
         sigma_points(self._mean, self._cov, self._gamma, self._P0, self._good, self._X, status)
         Y = self.model.propagate(self._X, U0, U1, dt)
         ut_moments(Y, self._Wm, self._Wc, self._Q, qscale, self._mean, self._cov, self._P0, self._good,
                    status)
 
     def _update(self, Z: np.ndarray, U: np.ndarray, status: np.ndarray) -> None:
+        if self._fused:
+            mdl = self.model
+            update_generator(self._mean, self._cov, self._gamma, self._P0, self._good, self._X, self._Zs, U,
+                             mdl.prm, mdl.paper_form, Z, self._Rk, self._muk, self._logw, self._Wm, self._Wc,
+                             self.gate, self.outlier_threshold, self._huber_c, self._nis, status)
+            return
         sigma_points(self._mean, self._cov, self._gamma, self._P0, self._good, self._X, status)
         Zs = self.model.measure(self._X, U)
         ut_update(self._X, Zs, self._mean, self._cov, Z, self._Rk, self._muk, self._logw, self._Wm,

@@ -56,6 +56,7 @@ class ExperimentResult:
     R: np.ndarray
     Q: np.ndarray
     wall_time: float = 0.0
+    cpu_time: float = 0.0
     phase_times: dict[str, float] = field(default_factory=dict)
     out_dir: Path = Path(".")
     figures: list[Path] = field(default_factory=list)
@@ -127,6 +128,8 @@ def run_experiment(
     from pmu_emulator.experiment import figures, report
 
     t_start = time.perf_counter()
+    cpu_start = time.process_time()
+    load_start = _load_average()
     phases: dict[str, float] = {}
     t0 = time.perf_counter()
     truth = simulate_truth(config.duration)
@@ -188,6 +191,8 @@ def run_experiment(
     phases["figures"] = time.perf_counter() - t0
     result.phase_times = phases
     result.wall_time = time.perf_counter() - t_start
+    result.cpu_time = time.process_time() - cpu_start
+    result.environment["load_average_1min"] = {"start": load_start, "end": _load_average()}
     summary = report.summarise(result)
     report.write_json(summary, out_dir / "results.json")
     report.write_markdown(summary, out_dir / "report.md", figure_dir=Path("."))
@@ -231,6 +236,16 @@ def _environment() -> dict:
         "cpus": _cpu_count(),
         "platform": platform.platform(),
     }
+
+
+def _load_average() -> float | None:
+    """The machine's 1-minute load average (other processes share the CPUs), or None where unknown."""
+    import os
+
+    try:
+        return round(os.getloadavg()[0], 2)
+    except (AttributeError, OSError):  # pragma: no cover - not on Unix
+        return None
 
 
 def _cpu_count() -> int:

@@ -155,6 +155,7 @@ def summarise(result) -> dict:
         },
         "environment": result.environment,
         "wall_time_s": result.wall_time,
+        "cpu_time_s": result.cpu_time,
         "phase_times_s": result.phase_times,
         "truth": {
             "generator": truth.generator,
@@ -253,7 +254,8 @@ def markdown(summary: dict, figure_dir: str = ".", figure_prefix: str = "") -> s
         f"preset `{cfg['noise']}`; {s['truth']['event']}; generator {s['truth']['generator']}'s PMU at "
         f"{s['truth']['frame_rate']:g} frames/s ({s['truth']['frames']} frames). Whole experiment: "
         f"{s['wall_time_s']:.1f} s wall time on {s['environment']['cpus']} CPU(s) "
-        f"({', '.join(f'{k} {v:.1f} s' for k, v in s['phase_times_s'].items())}).\n"
+        f"({', '.join(f'{k} {v:.1f} s' for k, v in s['phase_times_s'].items())}), "
+        f"{s['cpu_time_s']:.1f} s CPU time of this process{_load_note(s)}.\n"
     )
 
     add("## Headline: per-state MSE over the whole run, 95 % CI across runs, next to the paper's Table I\n")
@@ -494,6 +496,16 @@ def findings(s: dict) -> list[str]:
             "four states."
         )
     return out
+
+
+def _load_note(s: dict) -> str:
+    load = s["environment"].get("load_average_1min") or {}
+    if load.get("start") is None:
+        return ""
+    return (
+        f"; the machine's 1-minute load average was {load['start']:.1f} at the start and {load['end']:.1f} "
+        "at the end (other processes shared the CPUs, which inflates wall and step times)"
+    )
 
 
 def _b(c: dict) -> str:
