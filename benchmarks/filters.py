@@ -1,5 +1,5 @@
-"""Filter step time: dse_stream's UKF, Gaussian-sum UKF and EnKF against filterpy's, same model and data,
-one run.
+"""Filter step time: dse_stream's UKF, Gaussian-sum UKF, Huber UKF and EnKF against filterpy's, same model
+and data, one run.
 
     python benchmarks/filters.py [--steps 1200] [--batch 1,10,100,1000] [--no-compile] [--json FILE]
 
@@ -13,7 +13,9 @@ N = 100, their ``fx``/``hx`` being this project's numpy model (``model.rk4_step`
 state at a time, as filterpy calls them). Ours: ``predict(u_prev, dt)`` + ``update(z, u)``, inputs held
 over the interval as in filterpy's. Steps are timed one by one, ours and the peer's interleaved at each
 frame so that a busy machine slows both alike; we print medians and p99 in microseconds and the ratio of
-medians (peer / ours). Estimation RMSE per state is printed too, as a check that both do the same work.
+medians (peer / ours); ``gsukf`` and ``hukf`` are set against filterpy's plain UKF for scale. Estimation
+RMSE per state is printed too, as a check that both do the same work. Interleaving also means each of our
+steps starts with caches the peer's step has just used; the batch table's G = 1 row times ours alone.
 
 Batch: one filter holding G generators, median time of one step for G = 1, 10, 100, 1000 (and per
 generator). Compile: the time to compile every kernel in a fresh numba cache, and to load them from a warm

@@ -1,4 +1,7 @@
-"""`dse-stream`: the command line. Each subcommand lives in the module that owns it; this file only dispatches."""
+"""`dse-stream`: the command line.
+
+Each subcommand lives in the module that owns it; this file only dispatches.
+"""
 
 from __future__ import annotations
 

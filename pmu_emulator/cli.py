@@ -1,4 +1,7 @@
-"""`pmu-emulator`: the command line. Each subcommand lives in the module that owns it; this file only dispatches."""
+"""`pmu-emulator`: the command line.
+
+Each subcommand lives in the module that owns it; this file only dispatches.
+"""
 
 from __future__ import annotations
 

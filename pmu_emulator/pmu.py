@@ -28,6 +28,7 @@ import functools
 import math
 import uuid
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -285,9 +286,10 @@ def measure(before, at, after, dt: float, settings: PmuSettings) -> PmuSample:
     ``before`` may be ``None`` (the first frame): the backward difference is then taken equal to the
     forward one.
 
-    Each snapshot has ``t``, ``gen_voltage`` and ``gen_current`` (3,) complex pu, ``states`` (3, 4),
-    ``tm`` and ``efd`` (3,). FREQ and ROCOF are central differences of the voltage's absolute phase angle;
-    the angle differences are taken as ``angle(v1 / v0)`` so wrapping at +-pi does not matter.
+    ``at`` is a snapshot with ``t``, ``gen_voltage`` and ``gen_current`` (3,) complex pu, ``states`` (3, 4),
+    ``tm`` and ``efd`` (3,); ``before`` and ``after`` need only ``t`` and ``gen_voltage``.
+    FREQ and ROCOF are central differences of the voltage's absolute phase angle; the angle differences
+    are taken as ``angle(v1 / v0)`` so wrapping at +-pi does not matter.
     """
     idx, vb, ib = settings.channel_bases
     v1 = at.gen_voltage[idx]
@@ -333,6 +335,13 @@ def data_frame(settings: PmuSettings, sample: PmuSample, time: Timestamp) -> Dat
 
 
 # --- the simulation seen through the PMU --------------------------------------------------------------------
+
+class VoltageAt(NamedTuple):
+    """Generator terminal voltages (3,) complex pu at ``t``: all :func:`measure` needs of a neighbour step."""
+
+    t: float
+    gen_voltage: np.ndarray
+
 
 class PmuSampler:
     """Steps a simulation and returns the PMU quantities at each reporting instant ``k / rate``.
@@ -383,11 +392,11 @@ class PmuSampler:
         else:
             self._advance_to(n - 1)
             reuse = self._after is not None and self._after.t == sim.t
-            before = self._after if reuse else sim.snapshot()
+            before = self._after if reuse else VoltageAt(sim.t, sim.gen_voltages())
             self._advance_to(n)
         at = sim.snapshot()
         self._advance_to(n + 1)
-        after = sim.snapshot()
+        after = VoltageAt(sim.t, sim.gen_voltages())
         self._after = after
         sample = measure(before, at, after, self.dt, self.settings)
         k = self.k

@@ -1,4 +1,8 @@
-"""`pmu-emulator reproduce --quick` runs end to end and writes a valid report, JSON and figures."""
+"""`pmu-emulator reproduce --quick` runs end to end and writes a valid report, JSON and figures.
+
+The end-to-end tests share one quick run (about 10 s warm; up to ~40 s when numba compiles the filters
+from a cold cache), so they are marked slow.
+"""
 
 import json
 import math
@@ -28,6 +32,7 @@ def test_every_option_of_reproduce_has_help_text():
     assert all(a.help and len(a.help) > 10 for a in options)
 
 
+@pytest.mark.slow
 def test_quick_run_writes_valid_json_with_intervals_around_positive_mses(quick_run):
     run_dir, _ = quick_run
     data = json.loads((run_dir / "results.json").read_text())
@@ -55,6 +60,7 @@ def test_quick_run_writes_valid_json_with_intervals_around_positive_mses(quick_r
     assert "--quick" in data["invocation"]
 
 
+@pytest.mark.slow
 def test_quick_run_writes_the_report_and_the_papers_figures(quick_run):
     run_dir, docs = quick_run
     report = (run_dir / "report.md").read_text()
@@ -76,6 +82,7 @@ def test_quick_run_writes_the_report_and_the_papers_figures(quick_run):
     assert "](figures/reproduction-fig5_ukf_delta_eq.png)" in text
 
 
+@pytest.mark.slow
 def test_json_has_no_nan_or_infinity(quick_run):
     run_dir, _ = quick_run
 
@@ -92,6 +99,7 @@ def test_json_has_no_nan_or_infinity(quick_run):
     walk(json.loads((run_dir / "results.json").read_text(), parse_constant=lambda c: float("nan")))
 
 
+@pytest.mark.slow
 def test_the_computed_findings_agree_with_the_paired_tests(quick_run):
     run_dir, _ = quick_run
     data = json.loads((run_dir / "results.json").read_text())

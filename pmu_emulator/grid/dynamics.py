@@ -398,6 +398,10 @@ class Simulation:
         n = len(self.machines)
         return z[:n] + 1j * z[n:]
 
+    def gen_voltages(self) -> np.ndarray:
+        """The present generator terminal voltages (n_gen,) complex pu: the cheap part of :meth:`snapshot`."""
+        return self._gen_voltages().copy()
+
     def snapshot(self) -> Snapshot:
         """The present bus voltages, generator currents, states and inputs (copies)."""
         vg = self._gen_voltages()
