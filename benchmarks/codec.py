@@ -129,10 +129,16 @@ def run(repeat: int, number: int) -> dict:
         jobs = {
             "ours_decode": lambda c=codec, b=frame_bytes: c.decode(b),
             "pyc37_decode": lambda b=frame_bytes, c=pyc_cfg: PycData.convert2frame(b, c),
+            # pyc37 leaves raw counts in the frame; get_measurements() gives engineering units, as ours does
+            "pyc37_decode_units": lambda b=frame_bytes, c=pyc_cfg: PycData.convert2frame(
+                b, c
+            ).get_measurements(),
             "ours_encode": lambda c=codec, f=ours: c.encode(f),
             "pyc37_encode": lambda f=pyc_frame: f.convert2bytes(),
         }
         runs: dict[str, list[float]] = {k: [] for k in jobs}
+        for name, fn in jobs.items():  # warm-up (caches, branch predictors, the CPU clock)
+            timeit.timeit(fn, number=number if name.startswith("ours") else max(1, number // 10))
         for _ in range(repeat):
             for name, fn in jobs.items():
                 n = number if name.startswith("ours") else max(1, number // 10)
@@ -147,6 +153,9 @@ def run(repeat: int, number: int) -> dict:
                 "us": med,
                 "decode_ratio": statistics.median(
                     p / o for p, o in zip(runs["pyc37_decode"], runs["ours_decode"], strict=True)
+                ),
+                "decode_units_ratio": statistics.median(
+                    p / o for p, o in zip(runs["pyc37_decode_units"], runs["ours_decode"], strict=True)
                 ),
                 "encode_ratio": statistics.median(
                     p / o for p, o in zip(runs["pyc37_encode"], runs["ours_encode"], strict=True)
@@ -173,19 +182,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     args = ap.parse_args(argv)
     report = run(args.repeat, args.number)
-    head = f"{'frame':<52} {'B':>4} {'dec us':>8} {'pyc37':>8} {'x':>6}  {'enc us':>8} {'pyc37':>8} {'x':>6}"
+    head = (
+        f"{'frame':<52} {'B':>4} {'dec us':>7} {'pyc37':>7} {'x':>5} {'+units':>7} {'x':>5}  "
+        f"{'enc us':>7} {'pyc37':>7} {'x':>5}"
+    )
     print(head)
     print("-" * len(head))
     for r in report["results"]:
         us = r["us"]
         print(
-            f"{r['frame']:<52} {r['bytes']:>4} {us['ours_decode']:>8.2f} {us['pyc37_decode']:>8.2f} "
-            f"{r['decode_ratio']:>6.1f}  {us['ours_encode']:>8.2f} {us['pyc37_encode']:>8.2f} "
-            f"{r['encode_ratio']:>6.1f}"
+            f"{r['frame']:<52} {r['bytes']:>4} {us['ours_decode']:>7.2f} {us['pyc37_decode']:>7.2f} "
+            f"{r['decode_ratio']:>5.1f} {us['pyc37_decode_units']:>7.2f} {r['decode_units_ratio']:>5.1f}  "
+            f"{us['ours_encode']:>7.2f} {us['pyc37_encode']:>7.2f} {r['encode_ratio']:>5.1f}"
         )
     print(f"(median of {args.repeat} runs; Python {report['python']}; {report['cpu']}, "
           f"{report['cores']} cores)")  # fmt: skip
-    print("goal (issue 2): decode >= 10x faster than pyc37 and <= 2 us on the first frame; encode >= 5x")
+    print("pyc37 = DataFrame.convert2frame (raw counts); +units = that and get_measurements()")
+    print("(engineering units, what ours returns). Goal (issue 2): decode >= 10x pyc37 and <= 2 us")
+    print("on the first frame; encode >= 5x.")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(report, fh, indent=2)

@@ -12,10 +12,11 @@ Peers: filterpy ``UnscentedKalmanFilter`` with ``MerweScaledSigmaPoints`` and ``
 N = 100, their ``fx``/``hx`` being this project's numpy model (``model.rk4_step`` and ``model.outputs``, one
 state at a time, as filterpy calls them). Ours: ``predict(u_prev, dt)`` + ``update(z, u)``, inputs held
 over the interval as in filterpy's. Steps are timed one by one, ours and the peer's interleaved at each
-frame so that a busy machine slows both alike; we print medians and p99 in microseconds and the ratio of
-medians (peer / ours); ``gsukf`` and ``hukf`` are set against filterpy's plain UKF for scale. Estimation
+frame so that a busy machine slows both alike, and then each alone over the same frames (the goal is
+checked on the alone figure); we print medians and p99 in microseconds and the ratio of medians
+(peer / ours); ``gsukf`` and ``hukf`` are set against filterpy's plain UKF for scale. Estimation
 RMSE per state is printed too, as a check that both do the same work. Interleaving also means each of our
-steps starts with caches the peer's step has just used; the batch table's G = 1 row times ours alone.
+steps starts with caches the peer's step has just used, which the alone figures avoid.
 
 Batch: one filter holding G generators, median time of one step for G = 1, 10, 100, 1000 (and per
 generator). Compile: the time to compile every kernel in a fresh numba cache, and to load them from a warm
@@ -104,33 +105,55 @@ def _filterpy(kind: str, data: dict):
     return f
 
 
+def _peer_step(peer, kind: str, z, u_prev, u) -> None:
+    if kind == "ukf":
+        peer.predict(dt=DT, u=u_prev)
+        peer.update(z, u=u)
+    else:
+        peer._state["u"] = u_prev
+        peer.predict()
+        peer._state["u"] = u
+        peer.update(z)
+
+
+def _alone(step, steps: int) -> list[float]:
+    """Times (us) of ``step(k)`` for k = 1 .. steps-1, nothing else in between."""
+    out = []
+    clock = time.perf_counter
+    for k in range(1, steps):
+        t0 = clock()
+        step(k)
+        out.append((clock() - t0) * 1e6)
+    return out[len(out) // 10:]
+
+
 def compare(data: dict, steps: int) -> list[dict]:
-    """Per-step times of our filter and filterpy's, interleaved at each frame."""
+    """Per-step times of our filter and filterpy's, interleaved at each frame, then each alone."""
     z, U = data["z"], data["U"]
     rows = []
+    inputs = [Inputs(*(float(v) for v in row)) for row in U]
     for ours_name, peer_kind in (("ukf", "ukf"), ("enkf", "enkf"), ("gsukf", "ukf"), ("hukf", "ukf")):
         ours = _ours(ours_name, data)
         peer = _filterpy(peer_kind, data)
         t_ours, t_peer, est_ours, est_peer = [], [], [], []
         for k in range(1, steps):
-            u_prev, u = Inputs(*U[k - 1]), Inputs(*U[k])
+            u_prev, u = inputs[k - 1], inputs[k]
             t0 = time.perf_counter()
             ours.predict(u_prev, DT)
             ours.update(z[k], u)
             t1 = time.perf_counter()
-            if peer_kind == "ukf":
-                peer.predict(dt=DT, u=U[k - 1])
-                peer.update(z[k], u=U[k])
-            else:
-                peer._state["u"] = U[k - 1]
-                peer.predict()
-                peer._state["u"] = U[k]
-                peer.update(z[k])
+            _peer_step(peer, peer_kind, z[k], U[k - 1], U[k])
             t2 = time.perf_counter()
             t_ours.append((t1 - t0) * 1e6)
             t_peer.append((t2 - t1) * 1e6)
             est_ours.append(ours.mean)
             est_peer.append(np.array(peer.x, dtype=float).ravel())
+        solo = _ours(ours_name, data)
+        alone_ours = _alone(lambda k, f=solo: (f.predict(inputs[k - 1], DT), f.update(z[k], inputs[k])),
+                            steps)
+        solo_peer = _filterpy(peer_kind, data)
+        alone_peer = _alone(lambda k, f=solo_peer, kind=peer_kind: _peer_step(f, kind, z[k], U[k - 1], U[k]),
+                            steps)
         truth = data["x"][1:steps]
         warm = len(t_ours) // 10  # the first steps include cache loads and allocation warm-up
         rows.append({
@@ -141,10 +164,15 @@ def compare(data: dict, steps: int) -> list[dict]:
             "ours_p10_us": percentile(t_ours[warm:], 10),
             "peer_median_us": float(np.median(t_peer[warm:])), "peer_p99_us": percentile(t_peer[warm:], 99),
             "peer_p10_us": percentile(t_peer[warm:], 10),
+            "alone_ours_median_us": float(np.median(alone_ours)),
+            "alone_ours_p99_us": percentile(alone_ours, 99),
+            "alone_peer_median_us": float(np.median(alone_peer)),
+            "alone_peer_p99_us": percentile(alone_peer, 99),
             "ours_rmse": np.sqrt(np.mean((np.array(est_ours) - truth) ** 2, axis=0)).tolist(),
             "peer_rmse": np.sqrt(np.mean((np.array(est_peer) - truth) ** 2, axis=0)).tolist(),
         })
         rows[-1]["ratio"] = rows[-1]["peer_median_us"] / rows[-1]["ours_median_us"]
+        rows[-1]["alone_ratio"] = rows[-1]["alone_peer_median_us"] / rows[-1]["alone_ours_median_us"]
     return rows
 
 
@@ -213,6 +241,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{r['filter']:<7} {r['peer']:<36} {r['ours_median_us']:9.1f} {r['ours_p10_us']:7.1f} "
               f"{r['ours_p99_us']:8.1f} {r['peer_median_us']:9.1f} {r['peer_p10_us']:7.1f} "
               f"{r['peer_p99_us']:8.1f} {r['ratio']:6.1f}x")
+    print("\neach alone (the same steps, nothing in between): median / p99 us")
+    for r in result["compare"]:
+        print(f"{r['filter']:<7} {r['peer']:<36} ours {r['alone_ours_median_us']:7.1f} / "
+              f"{r['alone_ours_p99_us']:7.1f}   peer {r['alone_peer_median_us']:8.1f} / "
+              f"{r['alone_peer_p99_us']:8.1f}   ratio {r['alone_ratio']:6.1f}x")
     print("  RMSE [delta, omega, e'q, e'd] ours / peer:")
     for r in result["compare"]:
         pairs = zip(r["ours_rmse"], r["peer_rmse"], strict=True)
@@ -232,9 +265,10 @@ def main(argv: list[str] | None = None) -> int:
     goals = {"ukf": 25.0, "enkf": 60.0}
     for r in result["compare"]:
         if r["filter"] in goals:
-            ok = r["ours_median_us"] <= goals[r["filter"]]
-            print(f"goal {r['filter']} <= {goals[r['filter']]:.0f} us: {'met' if ok else 'NOT met'} "
-                  f"({r['ours_median_us']:.1f} us)")
+            ok = r["alone_ours_median_us"] <= goals[r["filter"]]
+            print(f"goal {r['filter']} <= {goals[r['filter']]:.0f} us (median step, alone): "
+                  f"{'met' if ok else 'NOT met'} ({r['alone_ours_median_us']:.1f} us; interleaved with the "
+                  f"peer {r['ours_median_us']:.1f} us)")
     print(f"load average before/after: {result['machine']['load_average_before']} / "
           f"{result['machine']['load_average_after']} on {os.cpu_count()} CPUs")
     if args.json:

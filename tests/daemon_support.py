@@ -8,6 +8,7 @@ import re
 import subprocess
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -28,19 +29,31 @@ from dse_stream.service.config import WSCC_BUS_KV
 
 T0 = 1_700_000_000.0
 # The published WSCC power-flow operating point: P, Q (pu), |V| (pu), angle (rad) at each generator bus.
-OPERATING_POINT = {1: (0.7164, 0.2705, 1.04, 0.0), 2: (1.63, 0.0665, 1.025, math.radians(9.28)),
-                   3: (0.85, -0.1086, 1.025, math.radians(4.66))}
+OPERATING_POINT = {
+    1: (0.7164, 0.2705, 1.04, 0.0),
+    2: (1.63, 0.0665, 1.025, math.radians(9.28)),
+    3: (0.85, -0.1086, 1.025, math.radians(4.66)),
+}
 ANALOGS = ("TM", "EFD", "DELTA", "DOMEGA", "EQ1", "ED1")
 
 
-def wscc_config(rate: int = 60, cfgcnt: int = 0, analogs: tuple[str, ...] = ANALOGS,
-                gens: tuple[int, ...] = (1, 2, 3)) -> ConfigFrame:
+def wscc_config(
+    rate: int = 60, cfgcnt: int = 0, analogs: tuple[str, ...] = ANALOGS, gens: tuple[int, ...] = (1, 2, 3)
+) -> ConfigFrame:
     """A CFG-2 laid out like the emulator's: one block GENk (IDCODE 10+k) per generator."""
-    pmus = tuple(PmuConfig(station=f"GEN{k}", idcode=10 + k,
-                           phasors=(PhasorChannel("V"), PhasorChannel("I", current=True)),
-                           analogs=tuple(AnalogChannel(n) for n in analogs), cfgcnt=cfgcnt) for k in gens)
-    return ConfigFrame(kind=2, idcode=1, time=Timestamp(int(T0), 0), time_base=1_000_000, data_rate=rate,
-                       pmus=pmus)
+    pmus = tuple(
+        PmuConfig(
+            station=f"GEN{k}",
+            idcode=10 + k,
+            phasors=(PhasorChannel("V"), PhasorChannel("I", current=True)),
+            analogs=tuple(AnalogChannel(n) for n in analogs),
+            cfgcnt=cfgcnt,
+        )
+        for k in gens
+    )
+    return ConfigFrame(
+        kind=2, idcode=1, time=Timestamp(int(T0), 0), time_base=1_000_000, data_rate=rate, pmus=pmus
+    )
 
 
 def steady_block(k: int, stat: int = 0, scale_p: float = 1.0, with_truth: bool = True) -> PmuData:
@@ -54,12 +67,18 @@ def steady_block(k: int, stat: int = 0, scale_p: float = 1.0, with_truth: bool =
     v_base = kv * 1e3 / math.sqrt(3.0)
     i_base = 100e6 / (math.sqrt(3.0) * kv * 1e3)
     analogs = (tm, efd, *x0) if with_truth else (tm, efd)
-    return PmuData(stat=Stat(stat), phasors=(complex(v * v_base), complex(i * i_base)), freq=60.0, rocof=0.0,
-                   analogs=tuple(float(a) for a in analogs))
+    return PmuData(
+        stat=Stat(stat),
+        phasors=(complex(v * v_base), complex(i * i_base)),
+        freq=60.0,
+        rocof=0.0,
+        analogs=tuple(float(a) for a in analogs),
+    )
 
 
-def steady_frame(n: int, rate: int = 60, gens: tuple[int, ...] = (1, 2, 3), stat: int = 0,
-                 with_truth: bool = True) -> DataFrame:
+def steady_frame(
+    n: int, rate: int = 60, gens: tuple[int, ...] = (1, 2, 3), stat: int = 0, with_truth: bool = True
+) -> DataFrame:
     """Frame number ``n`` (timestamp T0 + n / rate) of a stream at the WSCC steady state."""
     blocks = tuple(steady_block(k, stat, with_truth=with_truth) for k in gens)
     return DataFrame(idcode=1, time=Timestamp.from_seconds(T0 + n / rate), pmus=blocks)
@@ -67,9 +86,16 @@ def steady_frame(n: int, rate: int = 60, gens: tuple[int, ...] = (1, 2, 3), stat
 
 # ------------------------------------------------------------------------------------------- processes
 
+
 def spawn(argv: list[str], log: Path) -> subprocess.Popen:
-    return subprocess.Popen(argv, stdout=log.open("wb"), stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                            start_new_session=True, cwd=ROOT)
+    return subprocess.Popen(
+        argv,
+        stdout=log.open("wb"),
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+        start_new_session=True,
+        cwd=ROOT,
+    )
 
 
 def emulator_argv(*args: str) -> list[str]:
@@ -90,7 +116,9 @@ def wait_for_line(log: Path, pattern: str, proc: subprocess.Popen, timeout: floa
         if match:
             return match
         if proc.poll() is not None:
-            raise AssertionError(f"process exited ({proc.returncode}) before printing {pattern!r}:\n{text[-3000:]}")
+            raise AssertionError(
+                f"process exited ({proc.returncode}) before printing {pattern!r}:\n{text[-3000:]}"
+            )
         time.sleep(0.1)
     raise AssertionError(f"no {pattern!r} within {timeout} s:\n{log.read_text(errors='replace')[-3000:]}")
 
@@ -110,3 +138,13 @@ def finish(proc: subprocess.Popen, timeout: float) -> int:
     except subprocess.TimeoutExpired:
         stop_process(proc)
         raise AssertionError(f"process {proc.args} did not stop within {timeout} s") from None
+
+
+def rrd_rows(path: Path) -> Counter:
+    """Rows per entity path in an .rrd file, read back with rerun's own `rerun rrd print`."""
+    exe = str(Path(sys.executable).with_name("rerun"))
+    out = subprocess.run([exe, "rrd", "print", str(path)], capture_output=True, text=True, timeout=120).stdout
+    rows: Counter = Counter()
+    for m in re.finditer(r"with (\d+) rows .*? - (/\S+) - data columns: \[Scalars:scalars\]", out):
+        rows[m.group(2)] += int(m.group(1))
+    return rows

@@ -39,16 +39,18 @@ def test_defaults_need_no_file_and_bind_every_wscc_block_with_bases_from_the_bus
 
 
 def test_every_problem_is_reported_with_its_key_path_at_once():
-    found = problems_of({
-        "pmu": {"port": 70000, "transport": "carrier-pigeon", "colour": "red"},
-        "timing": {"init_frames": 0},
-        "outputs": {"metrics": "localhost", "out": "est.xlsx"},
-        "filters": {"ukf": {"q": [1e-6, 1e-6]}, "enkf": {"ensemble": 1}, "mystery": {}},
-        "generator": [
-            {"name": "gen2", "machine": {"preset": "gen2", "H": -1.0}, "tm": True},
-            {"name": "plant7"},
-        ],
-    })
+    found = problems_of(
+        {
+            "pmu": {"port": 70000, "transport": "carrier-pigeon", "colour": "red"},
+            "timing": {"init_frames": 0},
+            "outputs": {"metrics": "localhost", "out": "est.xlsx"},
+            "filters": {"ukf": {"q": [1e-6, 1e-6]}, "enkf": {"ensemble": 1}, "mystery": {}},
+            "generator": [
+                {"name": "gen2", "machine": {"preset": "gen2", "H": -1.0}, "tm": True},
+                {"name": "plant7"},
+            ],
+        }
+    )
     expected = {
         "pmu.port": "0..65535",
         "pmu.transport": "tcp, udp, tcp-udp",
@@ -96,11 +98,26 @@ def test_a_file_that_is_not_toml_is_reported_with_its_name(tmp_path):
 
 
 def test_explicit_generator_binds_by_idcode_with_constant_inputs_and_named_truth():
-    cfg = parse_config({
-        "filters": {"fast": {"kind": "ukf", "r": 2e-4}, "big": {"kind": "enkf", "ensemble": 20, "seed": 3}},
-        "generator": [{"name": "unit_b", "pmu": 12, "machine": "gen2", "kv": 18.0, "tm": 1.63, "efd": "EFD",
-                       "truth": {"delta": "DELTA"}, "filters": ["big"]}],
-    })
+    cfg = parse_config(
+        {
+            "filters": {
+                "fast": {"kind": "ukf", "r": 2e-4},
+                "big": {"kind": "enkf", "ensemble": 20, "seed": 3},
+            },
+            "generator": [
+                {
+                    "name": "unit_b",
+                    "pmu": 12,
+                    "machine": "gen2",
+                    "kv": 18.0,
+                    "tm": 1.63,
+                    "efd": "EFD",
+                    "truth": {"delta": "DELTA"},
+                    "filters": ["big"],
+                }
+            ],
+        }
+    )
     (g,) = cfg.generators
     assert g.block_idcode == 12 and g.tm.is_constant and g.tm.constant == 1.63
     assert [f.name for f in g.filters] == ["big"] and g.filters[0].settings == {"ensemble": 20, "seed": 3}
@@ -111,11 +128,15 @@ def test_explicit_generator_binds_by_idcode_with_constant_inputs_and_named_truth
 
 
 def test_binding_problems_name_the_generator_key_and_what_the_stream_has():
-    cfg = parse_config({"generator": [
-        {"name": "gen2", "current": "IA"},
-        {"name": "gen3", "pmu": "NOPE"},
-        {"name": "gen1", "tm": "PMECH"},
-    ]})
+    cfg = parse_config(
+        {
+            "generator": [
+                {"name": "gen2", "current": "IA"},
+                {"name": "gen3", "pmu": "NOPE"},
+                {"name": "gen1", "tm": "PMECH"},
+            ]
+        }
+    )
     binding = bind(cfg, wscc_config())
     found = dict(binding.problems)
     assert binding.generators == ()
@@ -127,34 +148,63 @@ def test_binding_problems_name_the_generator_key_and_what_the_stream_has():
 def test_run_command_exits_2_with_the_key_path_on_a_bad_file_before_connecting(tmp_path):
     bad = tmp_path / "daemon.toml"
     bad.write_text('[pmu]\ntransport = "smoke"\n[[generator]]\nname = "gen2"\nkv = -1\n')
-    proc = subprocess.run([sys.executable, "-m", "dse_stream.cli", "run", "--config", str(bad)],
-                          capture_output=True, text=True, timeout=60, cwd=ROOT)
+    proc = subprocess.run(
+        [sys.executable, "-m", "dse_stream.cli", "run", "--config", str(bad)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
+    )
     assert proc.returncode == 2, proc.stderr
     assert "pmu.transport" in proc.stderr and "generator[0].kv" in proc.stderr
     assert "connecting" not in proc.stderr
 
 
-@pytest.mark.parametrize("args, needle", [
-    (["--pmu", "nohost"], "HOST:PORT"),
-    (["--transport", "sctp"], "invalid choice"),
-    (["--idcode", "0"], "1..65534"),
-    (["--duration", "-3"], "> 0"),
-    (["--out", "x.txt"], ".csv or .parquet"),
-    (["--noise", "loud"], "loud"),
-])
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--pmu", "nohost"], "HOST:PORT"),
+        (["--transport", "sctp"], "invalid choice"),
+        (["--idcode", "0"], "1..65534"),
+        (["--duration", "-3"], "> 0"),
+        (["--out", "x.txt"], ".csv or .parquet"),
+        (["--noise", "loud"], "loud"),
+    ],
+)
 def test_run_command_rejects_a_bad_flag_with_exit_2(args, needle):
-    proc = subprocess.run([sys.executable, "-m", "dse_stream.cli", "run", *args],
-                          capture_output=True, text=True, timeout=60, cwd=ROOT)
+    proc = subprocess.run(
+        [sys.executable, "-m", "dse_stream.cli", "run", *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
+    )
     assert proc.returncode == 2, proc.stderr
     assert needle in proc.stderr
 
 
 def test_every_run_option_has_help_text():
-    proc = subprocess.run([sys.executable, "-m", "dse_stream.cli", "run", "--help"],
-                          capture_output=True, text=True, timeout=60, cwd=ROOT)
+    proc = subprocess.run(
+        [sys.executable, "-m", "dse_stream.cli", "run", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
+    )
     assert proc.returncode == 0
-    for flag in ("--config", "--pmu", "--transport", "--idcode", "--noise", "--metrics", "--rrd", "--viewer",
-                 "--out", "--duration", "--seed"):
+    for flag in (
+        "--config",
+        "--pmu",
+        "--transport",
+        "--idcode",
+        "--noise",
+        "--metrics",
+        "--rrd",
+        "--viewer",
+        "--out",
+        "--duration",
+        "--seed",
+    ):
         # each option is followed by its own help sentence, not left bare
         after = proc.stdout.split(flag, 1)[1].split("\n  --", 1)[0]
         assert len(after.split()) >= 5, (flag, after)

@@ -11,18 +11,16 @@ from __future__ import annotations
 
 import csv
 import math
-import re
 import signal
 import socket
 import subprocess
-import sys
 import time
 import urllib.request
 from collections import Counter
 from pathlib import Path
 
 import pytest
-from daemon_support import daemon_argv, emulator_argv, final_report, finish, spawn, wait_for_line
+from daemon_support import daemon_argv, emulator_argv, final_report, finish, rrd_rows, spawn, wait_for_line
 from external_tools import stop_process
 from prometheus_client.parser import text_string_to_metric_families
 
@@ -61,16 +59,6 @@ def sent_frame_times(record: Path) -> list[float]:
     return [f.time.seconds for f in items if isinstance(f, DataFrame)]
 
 
-def rrd_rows(path: Path) -> Counter:
-    """Rows per entity path in an .rrd file, read back with rerun's own `rerun rrd print`."""
-    exe = str(Path(sys.executable).with_name("rerun"))
-    out = subprocess.run([exe, "rrd", "print", str(path)], capture_output=True, text=True, timeout=120).stdout
-    rows: Counter = Counter()
-    for m in re.finditer(r"with (\d+) rows .*? - (/\S+) - data columns: \[Scalars:scalars\]", out):
-        rows[m.group(2)] += int(m.group(1))
-    return rows
-
-
 def counter(port: int, name: str) -> float:
     try:
         return scrape(port).get(name, {}).get((), 0.0)
@@ -93,15 +81,29 @@ def runs(tmp_path_factory):
             udp = free_udp_port()
             extra = [] if tr == "tcp" else ["--mode", tr, "--udp", f"127.0.0.1:{udp}"]
             log = d / "emulator.log"
-            proc = spawn(emulator_argv("--port", "0", "--duration", "120", "--record", str(d / "sent.bin"),
-                                       *extra), log)
+            proc = spawn(
+                emulator_argv("--port", "0", "--duration", "120", "--record", str(d / "sent.bin"), *extra),
+                log,
+            )
             procs.append(proc)
             emus[tr] = (d, udp, proc, log)
         daemons = {}
         for tr, (d, udp, proc, log) in emus.items():
             port = int(wait_for_line(log, r"on 127\.0\.0\.1:(\d+)", proc).group(1))
-            args = ["--pmu", f"127.0.0.1:{port}", "--transport", tr, "--metrics", "127.0.0.1:0",
-                    "--duration", "110", "--out", str(d / "estimates.csv"), "--seed", "7"]
+            args = [
+                "--pmu",
+                f"127.0.0.1:{port}",
+                "--transport",
+                tr,
+                "--metrics",
+                "127.0.0.1:0",
+                "--duration",
+                "110",
+                "--out",
+                str(d / "estimates.csv"),
+                "--seed",
+                "7",
+            ]
             if tr != "tcp":
                 args += ["--udp-listen", f"127.0.0.1:{udp}"]
             if tr == "tcp":
@@ -110,7 +112,7 @@ def runs(tmp_path_factory):
             dproc = spawn(daemon_argv(*args), dlog)
             procs.append(dproc)
             daemons[tr] = (d, dproc, dlog)
-        for tr, (d, dproc, dlog) in daemons.items():
+        for tr, (_d, dproc, dlog) in daemons.items():
             mport = int(wait_for_line(dlog, r"metrics on http://127\.0\.0\.1:(\d+)/metrics", dproc).group(1))
             results[tr] = {"dir": d, "metrics_port": mport}
         deadline = time.monotonic() + 100
@@ -126,7 +128,7 @@ def runs(tmp_path_factory):
                     pending.discard(tr)
             time.sleep(0.25)
         assert not pending, f"no {STREAM_FRAMES} frames within 100 s over {sorted(pending)}"
-        for tr, (d, dproc, dlog) in daemons.items():
+        for tr, (_d, dproc, dlog) in daemons.items():
             results[tr]["exit"] = finish(dproc, 30)
             results[tr]["report"] = final_report(dlog)
             results[tr]["log"] = dlog.read_text(errors="replace")
@@ -147,11 +149,15 @@ def test_daemon_stops_cleanly_with_exit_0_on_sigint(runs, transport):
 def test_every_frame_sent_is_received_or_counted_missing(runs, transport):
     r = runs[transport]["report"]
     sent = [t for t in sent_frame_times(runs[transport]["dir"] / "sent.bin") if t >= r["first_t"] - 1e-6]
-    print(f"{transport}: sent {len(sent)} frames in the daemon's window, received {r['data_frames']}, "
-          f"missing {r['missing']}, skipped {r['skipped']}, misses {r['deadline_misses']}")
+    print(
+        f"{transport}: sent {len(sent)} frames in the daemon's window, received {r['data_frames']}, "
+        f"missing {r['missing']}, skipped {r['skipped']}, misses {r['deadline_misses']}"
+    )
     assert r["data_frames"] >= STREAM_FRAMES
     # every data frame the daemon got was processed, skipped as stale, or dropped with a reason
-    assert r["data_frames"] == r["processed"] + r["skipped"] + r["duplicate"] + r["out_of_order"] + r["unbound"]
+    assert (
+        r["data_frames"] == r["processed"] + r["skipped"] + r["duplicate"] + r["out_of_order"] + r["unbound"]
+    )
     assert r["duplicate"] == r["out_of_order"] == r["unbound"] == 0
     # inside the window, a frame not received is a gap the daemon counted as missing
     received_in_window = sum(1 for t in sent if t <= r["last_t"] + 1e-6)
@@ -176,17 +182,29 @@ def test_ukf_and_enkf_track_the_truth_channels_within_the_documented_bounds(runs
 @pytest.mark.parametrize("transport", TRANSPORTS)
 def test_metrics_endpoint_parses_and_holds_consistent_counts(runs, transport):
     m = runs[transport]["metrics"]
+    # A scrape runs in the HTTP thread while frames are processed: the counters of one frame are updated one
+    # after the other, so related counters may be one frame apart (the final report is exact).
+
+    def near(a: float, b: float) -> bool:
+        return abs(a - b) <= 1
+
     processed = m["dse_frames_processed_total"][()]
     data = m["dse_data_frames_total"][()]
     assert processed > 60, "less than a second of frames by the scrape"
-    assert data == processed + m["dse_frames_skipped_total"][()] + m["dse_frames_out_of_order_total"][()] \
-        + m["dse_frames_duplicate_total"][()] + m["dse_frames_unbound_total"][()]
+    assert near(
+        data,
+        processed
+        + m["dse_frames_skipped_total"][()]
+        + m["dse_frames_out_of_order_total"][()]
+        + m["dse_frames_duplicate_total"][()]
+        + m["dse_frames_unbound_total"][()],
+    )
     rejected = sum(m["dse_frames_rejected_total"].values())
     assert m["dse_frames_received_total"][()] == m["dse_frames_decoded_total"][()] + rejected
-    assert m["dse_frames_decoded_total"][()] >= data  # plus the configuration frame(s)
+    assert m["dse_frames_decoded_total"][()] >= data - 1  # plus the configuration frame(s)
     # the histograms count each processed frame once and have an edge exactly at the deadline
-    assert m["dse_processing_seconds_count"][()] == processed
-    assert m["dse_data_age_seconds_count"][()] == processed
+    assert near(m["dse_processing_seconds_count"][()], processed)
+    assert near(m["dse_data_age_seconds_count"][()], processed)
     edges = {dict(k)["le"] for k in m["dse_processing_seconds_bucket"]}
     assert "0.016666666666666666" in edges
     assert m["dse_connection_state"][(("state", "streaming"),)] == 1.0
@@ -206,9 +224,11 @@ def test_deadline_miss_ratio_is_reported_and_within_a_generous_bound(runs):
     for tr in TRANSPORTS:
         r = runs[tr]["report"]
         ratio = r["deadline_misses"] / max(r["processed"], 1)
-        print(f"{tr}: deadline misses {r['deadline_misses']}/{r['processed']} = {ratio:.3f}; processing "
-              f"median {r['processing_median_ms']:.2f} ms p99 {r['processing_p99_ms']:.2f} ms; "
-              f"data age median {r['age_median_ms']:.2f} ms")
+        print(
+            f"{tr}: deadline misses {r['deadline_misses']}/{r['processed']} = {ratio:.3f}; processing "
+            f"median {r['processing_median_ms']:.2f} ms p99 {r['processing_p99_ms']:.2f} ms; "
+            f"data age median {r['age_median_ms']:.2f} ms"
+        )
         assert ratio < 0.5  # these machines are shared and noisy: only a generous bound
 
 

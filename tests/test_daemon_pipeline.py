@@ -13,13 +13,16 @@ from dse_stream.service.config import parse_config
 from dse_stream.service.pipeline import Pipeline, StaleGate, measurement_of
 
 
-def make_pipeline(noise: str = "none", init_frames: int = 3, gens: tuple[str, ...] = ("gen2",),
-                  **timing) -> Pipeline:
-    cfg = parse_config({
-        "noise": {"model": noise, "seed": 4},
-        "timing": {"init_frames": init_frames, **timing},
-        "generator": [{"name": g} for g in gens],
-    })
+def make_pipeline(
+    noise: str = "none", init_frames: int = 3, gens: tuple[str, ...] = ("gen2",), **timing
+) -> Pipeline:
+    cfg = parse_config(
+        {
+            "noise": {"model": noise, "seed": 4},
+            "timing": {"init_frames": init_frames, **timing},
+            "generator": [{"name": g} for g in gens],
+        }
+    )
     pipe = Pipeline(cfg)
     pipe.bind(wscc_config())
     return pipe
@@ -171,8 +174,13 @@ def test_injected_noise_is_seeded_and_reproducible():
 
 
 def test_no_truth_channels_means_no_errors_but_estimates_still_flow():
-    cfg = parse_config({"noise": {"model": "none"}, "timing": {"init_frames": 1},
-                        "generator": [{"name": "gen2", "truth": False}]})
+    cfg = parse_config(
+        {
+            "noise": {"model": "none"},
+            "timing": {"init_frames": 1},
+            "generator": [{"name": "gen2", "truth": False}],
+        }
+    )
     pipe = Pipeline(cfg)
     pipe.bind(wscc_config(analogs=("TM", "EFD")))
     outs = [pipe.process(steady_frame(n, with_truth=False)) for n in range(5)]

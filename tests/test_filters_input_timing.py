@@ -45,3 +45,18 @@ def test_linear_and_hold_differ_when_the_inputs_move():
     assert np.abs(a.mean - b.mean).max() > 1e-7
     with pytest.raises(ValueError, match="inputs must be 'linear' or 'hold'"):
         a.step(z, u, 1 / 60, inputs="cubic")
+
+
+def test_wrapped_pmu_angles_give_the_same_estimates_as_unwrapped_ones():
+    # with a frequency offset the PMU's theta wraps at +-pi every few seconds; delta does not
+    a = make_filter("ukf", GEN2, X0, P0, Q, R)
+    b = make_filter("ukf", GEN2, X0, P0, Q, R)
+    for k in range(240):
+        th = TH + 2 * math.pi * 0.5 * k / 60  # 0.5 Hz above nominal: one wrap every 2 s
+        x = X0 + [th - TH, 0, 0, 0]
+        z = outputs(x, 1.025, th, GEN2)
+        a.step(z, Inputs(TM, EFD, 1.025, th), 1 / 60)
+        b.step(z, Inputs(TM, EFD, 1.025, (th + math.pi) % (2 * math.pi) - math.pi), 1 / 60)
+    assert a.health.ok and b.health.ok
+    np.testing.assert_allclose(a.mean[1:], b.mean[1:], atol=1e-9)
+    assert math.isclose(math.remainder(a.mean[0] - b.mean[0], 2 * math.pi), 0.0, abs_tol=1e-9)

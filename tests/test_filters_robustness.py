@@ -43,6 +43,7 @@ def test_nan_measurement_is_predict_only_and_flagged(name):
     assert h.missing and not h.ok and math.isnan(h.nis)
     np.testing.assert_array_equal(f.mean, before)
     assert h.counts["missing"] == 1
+    assert h.messages() == [f"{name}: missing"]
     f.step(Z0, U, 1 / 60)
     assert not f.health.missing and np.isfinite(f.health.nis)
 

@@ -94,3 +94,44 @@ def test_initial_state_from_a_noise_free_frame_is_the_true_equilibrium(truth):
         e = x - truth.x[0]
         nees.append(e @ np.linalg.solve(P, e))
     assert 1.0 < np.mean(nees) < 4.0  # 2 of the 4 directions carry the noise, the floor the rest
+
+
+class _Oracle:
+    """A stand-in filter whose estimate is the truth plus a fixed offset, with a fixed covariance."""
+
+    def __init__(self, truth, offset, var):
+        self.truth, self.offset, self.k = truth, np.asarray(offset, float), 0
+        self.cov = np.diag(var)
+
+    @property
+    def mean(self):
+        return self.truth.x[self.k] + self.offset
+
+    @property
+    def health(self):
+        from types import SimpleNamespace
+
+        return SimpleNamespace(nis=2.0, counts={"updates": self.k})
+
+    def step(self, z, u, dt):
+        assert dt == pytest.approx(1 / 60)
+        self.k += 1
+
+
+def test_run_filter_scores_errors_nees_and_divergence_against_the_truth(truth):
+    from pmu_emulator.experiment.run import run_filter
+
+    w = Windows(truth.event_time)
+    good = run_filter(_Oracle(truth, [0.01, 0, 0.002, 0], [1e-4, 1e-6, 1e-6, 1e-6]), truth, truth.z, w)
+    assert good.mse["all"] == pytest.approx([1e-4, 0.0, 4e-6, 0.0])
+    assert good.nees == pytest.approx(np.full(truth.frames, 1.0 + 4.0))
+    assert not good.diverged and good.step_ns.size == truth.frames - 1
+    bad = run_filter(_Oracle(truth, [0.3, 0, 0, 0], [1e-4, 1e-6, 1e-6, 1e-6]), truth, truth.z, w)
+    assert bad.diverged
+
+
+def test_the_event_windows_partition_the_frames(truth):
+    m = Windows(truth.event_time, 2.0).masks(truth.t)
+    total = m["before"].astype(int) + m["during"] + m["after"]
+    assert (total == 1).all() and m["all"].all()
+    assert truth.t[m["during"]].min() == pytest.approx(3.5)

@@ -27,6 +27,7 @@ from .frames import (
     SYNC_BYTE,
     VERSIONS,
     Cfg3Fragment,
+    Command,
     CommandFrame,
     ConfigFrame,
     DataFrame,
@@ -37,6 +38,7 @@ from .frames import (
 )
 
 _HEADER = struct.Struct(">BBHHII")
+_COMMANDS = frozenset(c.value for c in Command)
 _U16 = struct.Struct(">H")
 
 
@@ -171,6 +173,8 @@ def decode_frame(
         if len(data) < HEADER_SIZE + 4:
             raise Truncated(f"command frame of {len(data)} bytes has no CMD word (needs 18)")
         (cmd,) = _U16.unpack_from(data, HEADER_SIZE)
+        if cmd in _COMMANDS:
+            cmd = Command(cmd)
         return CommandFrame(idcode, time, cmd, bytes(data[HEADER_SIZE + 2 : -2]), version)
     except C37118Error:
         raise

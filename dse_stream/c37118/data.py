@@ -142,11 +142,9 @@ class _Gen:
             dg = [f"g{k}_{i}" for i in range(len(p.digitals))]
             names += dg
             body.append(f"    b{k} = _new(_PmuData)")
-            body.append(f"    st = _stats.get(s{k})")
-            body.append("    if st is None:")
-            body.append(f"        st = _stat(s{k})")
             body.append(
-                f"    _set_pd(b{k}, {{'stat': st, 'phasors': ({''.join(e + ', ' for e in ph_exprs)}), "
+                f"    _set_pd(b{k}, {{'stat': _stats[s{k}], "
+                f"'phasors': ({''.join(e + ', ' for e in ph_exprs)}), "
                 f"'freq': {freq}, 'rocof': {rocof}"
                 + (f", 'analogs': ({''.join(e + ', ' for e in an_exprs)})" if an_exprs else "")
                 + (f", 'digitals': ({''.join(e + ', ' for e in dg)})" if dg else "")
@@ -158,7 +156,7 @@ class _Gen:
             "def decode(data):",
             *_CRC_LINES.rstrip("\n").split("\n"),
             "    try:",
-            f"        (_sync, _size, _idc, _soc, _fs, {', '.join(names)}, _chk) = _unpack(data)",
+            f"        (_sync, _size, _idc, _soc, _fs, {', '.join(names)}) = _unpack(data)",
             "    except _struct_error:",
             "        raise _size_error(data) from None",
             f"    if (_sync != 0xAA02 and _sync != 0xAA01) or _size != {size} "
@@ -297,13 +295,17 @@ class _Gen:
 _SET_TS = Timestamp.__dict__["__dict__"].__set__
 _SET_PD = PmuData.__dict__["__dict__"].__set__
 _SET_DF = DataFrame.__dict__["__dict__"].__set__
-_STATS: dict[int, Stat] = {}
 
 
-def _stat(word: int) -> Stat:
-    """Stat objects are interned (a stream has few distinct STAT words; at most 65,536 exist)."""
-    st = _STATS[word] = int.__new__(Stat, word)
-    return st
+class _StatCache(dict):
+    """Stat objects, interned: a stream has few distinct STAT words (at most 65,536 exist)."""
+
+    def __missing__(self, word: int) -> Stat:
+        st = self[word] = int.__new__(Stat, word)
+        return st
+
+
+_STATS = _StatCache()
 
 
 def _ii(x: float) -> int:
@@ -339,8 +341,8 @@ class DataFrameCodec:
         self.size = data_frame_size(config)
         if self.size > MAX_FRAME_SIZE:
             raise InvalidField(f"data frames of this configuration would be {self.size} bytes, over 65,535")
-        layout = ">HHHII" + "".join(_block_layout(p) for p in config.pmus) + "H"
-        self._struct = struct.Struct(layout)
+        blocks = "".join(_block_layout(p) for p in config.pmus)
+        self._struct = struct.Struct(">HHHII" + blocks + "2x")  # CHK is checked by the CRC, not unpacked
         gen = _Gen(config)
         dsrc, _ = gen.decode_source()
         try:
@@ -352,7 +354,7 @@ class DataFrameCodec:
         self.source = dsrc + "\n" + esrc
         ns: dict[str, Any] = {
             "_unpack": self._struct.unpack,
-            "_pack": struct.Struct(">BB" + layout[2:-1]).pack,
+            "_pack": struct.Struct(">BBHHII" + blocks).pack,
             "_crc": crc_hqx,
             "_new": object.__new__,
             "_inew": int.__new__,
@@ -384,7 +386,6 @@ class DataFrameCodec:
         ns["_set_pd"] = _SET_PD
         ns["_set_df"] = _SET_DF
         ns["_stats"] = _STATS
-        ns["_stat"] = _stat
         ns["_J"] = 1j
         # The same decoder without its CRC check, for frames a FrameReader has already checked.
         validated = dsrc.replace("def decode(data):", "def decode_validated(data):", 1).replace(

@@ -26,6 +26,10 @@ With the stator resistance Ra = 0::
 
 The paper prints the output equations for the special case e'd = 0, x'q = xq (``paper_form=True``).
 ``docs/model.md`` derives both.
+
+Discretisation: :func:`propagate` (numpy reference) and the compiled :func:`propagate_rows` integrate with
+RK4 in ``substeps(dt, max_step)`` equal steps, inputs held or linear across the interval.
+:class:`GeneratorModel` is the model as the filters use it (a batch of machines, compiled kernels).
 """
 
 from __future__ import annotations

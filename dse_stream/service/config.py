@@ -23,9 +23,10 @@ from pathlib import Path
 from typing import Any
 
 from dse_stream.estimation.model import STATE_NAMES, WSCC_GENERATORS, MachineParams
+from dse_stream.estimation.registry import FILTERS
 
 TRANSPORTS = ("tcp", "udp", "tcp-udp")
-FILTER_KINDS = ("ukf", "enkf", "gsukf")
+FILTER_KINDS = tuple(FILTERS)  # ukf, enkf, gsukf, hukf: the estimation core's registry
 DEFAULT_FILTERS = ("ukf", "enkf", "gsukf")
 # Line-to-line kV of the WSCC generator buses (shared conventions); system base 100 MVA.
 WSCC_BUS_KV: dict[int, float] = {1: 16.5, 2: 18.0, 3: 13.8}
@@ -34,7 +35,7 @@ DEFAULT_TRUTH = {"delta": "DELTA", "omega": "DOMEGA", "eq1": "EQ1", "ed1": "ED1"
 _MACHINE_KEYS = ("H", "D", "xd", "xd1", "xq", "xq1", "Td01", "Tq01", "f0")
 # Settings a filter table may hold (beyond ``kind``); each is checked here and handed to the filter factory.
 _FILTER_FLOAT_VECTORS = {"q": 4, "r": 2, "p0": 4}
-_FILTER_FLOATS = ("inflation", "alpha", "beta", "kappa")
+_FILTER_FLOATS = ("inflation", "alpha", "beta", "kappa", "huber_c")
 _FILTER_INTS = ("ensemble", "seed")
 _FILTER_BOOLS = ("paper_form",)
 
@@ -69,7 +70,10 @@ class PmuEndpoint:
 
 @dataclass(frozen=True)
 class NoiseSpec:
-    """Measurement noise added to ``[Pt, Qt]`` after decoding: ``kind`` is ``preset``, ``none`` or ``file``."""
+    """Measurement noise added to ``[Pt, Qt]`` after decoding.
+
+    ``kind``: ``preset`` (``preset`` names it), ``none``, ``file`` (``path``) or ``table`` (inline).
+    """
 
     kind: str = "preset"
     preset: str = "paper"
@@ -95,7 +99,8 @@ class OutputSpec:
     metrics: str = ""  # "HOST:PORT"
     rrd: str = ""
     viewer: bool = False
-    viewer_port: int = 9090
+    viewer_port: int = 9090  # the web viewer's HTTP port (loopback)
+    viewer_grpc_port: int = 9876  # the gRPC port the web viewer reads the recording from (loopback)
     grpc: str = ""  # a Rerun viewer's gRPC URL to stream to
     out: str = ""  # .csv or .parquet
     queue_size: int = 10_000
@@ -197,8 +202,16 @@ class _Checker:
             self.fail(f"{path}.{extra}", f"unknown key (allowed: {', '.join(allowed)})")
         return dict(value)
 
-    def get(self, table: Mapping[str, Any], key: str, path: str, kind: type | tuple[type, ...], default: Any,
-            check=None, reason: str = "") -> Any:
+    def get(
+        self,
+        table: Mapping[str, Any],
+        key: str,
+        path: str,
+        kind: type | tuple[type, ...],
+        default: Any,
+        check=None,
+        reason: str = "",
+    ) -> Any:
         if key not in table:
             return default
         value = table[key]
@@ -224,7 +237,7 @@ def _kind_name(kinds: tuple[type, ...]) -> str:
 
 
 def parse_host_port(text: str, what: str = "address") -> tuple[str, int]:
-    """``"HOST:PORT"`` (``[v6]:PORT`` for IPv6) -> ``(host, port)``; raises ValueError saying what is wrong."""
+    """``"HOST:PORT"`` (``[v6]:PORT`` for IPv6) -> ``(host, port)``; ValueError saying what is wrong."""
     match = re.fullmatch(r"\[([^\]]+)\]:(\d+)|([^:\[\]]+):(\d+)", text.strip())
     if not match:
         raise ValueError(f"{what} must be HOST:PORT, got {text!r}")
@@ -254,13 +267,27 @@ def _parse_pmu(c: _Checker, data: Mapping[str, Any]) -> PmuEndpoint:
     return PmuEndpoint(
         host=c.get(t, "host", "pmu", str, d.host, lambda v: bool(v.strip()), "must not be empty"),
         port=c.get(t, "port", "pmu", int, d.port, _port, "must be 0..65535"),
-        transport=c.get(t, "transport", "pmu", str, d.transport, lambda v: v in TRANSPORTS,
-                        f"must be one of {', '.join(TRANSPORTS)}"),
+        transport=c.get(
+            t,
+            "transport",
+            "pmu",
+            str,
+            d.transport,
+            lambda v: v in TRANSPORTS,
+            f"must be one of {', '.join(TRANSPORTS)}",
+        ),
         idcode=c.get(t, "idcode", "pmu", int, d.idcode, lambda v: 1 <= v <= 65534, "must be 1..65534"),
         udp_host=c.get(t, "udp_host", "pmu", str, d.udp_host),
         udp_port=c.get(t, "udp_port", "pmu", int, d.udp_port, _port, "must be 0..65535"),
-        config_kind=c.get(t, "config_kind", "pmu", int, d.config_kind, lambda v: v in (2, 3),
-                          "must be 2 or 3 (CFG-2 or CFG-3)"),
+        config_kind=c.get(
+            t,
+            "config_kind",
+            "pmu",
+            int,
+            d.config_kind,
+            lambda v: v in (2, 3),
+            "must be 2 or 3 (CFG-2 or CFG-3)",
+        ),
     )
 
 
@@ -305,20 +332,29 @@ def check_noise(spec: NoiseSpec, key: str = "noise.model") -> list[tuple[str, st
 def _parse_timing(c: _Checker, data: Mapping[str, Any]) -> TimingSpec:
     t = c.table(data, "timing", "timing", ("deadline_ms", "stale_after_ms", "max_gap_s", "init_frames"))
     d = TimingSpec()
-    deadline_ms = c.get(t, "deadline_ms", "timing", float, 0.0, lambda v: math.isfinite(v) and v >= 0,
-                        "must be >= 0 (0 = one frame period)")
+    deadline_ms = c.get(
+        t,
+        "deadline_ms",
+        "timing",
+        float,
+        0.0,
+        lambda v: math.isfinite(v) and v >= 0,
+        "must be >= 0 (0 = one frame period)",
+    )
     stale_ms = c.get(t, "stale_after_ms", "timing", float, d.stale_after_s * 1e3, _positive, "must be > 0")
     return TimingSpec(
         deadline_s=deadline_ms / 1e3,
         stale_after_s=stale_ms / 1e3,
         max_gap_s=c.get(t, "max_gap_s", "timing", float, d.max_gap_s, _positive, "must be > 0"),
-        init_frames=c.get(t, "init_frames", "timing", int, d.init_frames, lambda v: 1 <= v <= 600,
-                          "must be 1..600"),
+        init_frames=c.get(
+            t, "init_frames", "timing", int, d.init_frames, lambda v: 1 <= v <= 600, "must be 1..600"
+        ),
     )
 
 
 def _parse_outputs(c: _Checker, data: Mapping[str, Any], base_dir: Path) -> OutputSpec:
-    allowed = ("metrics", "rrd", "viewer", "viewer_port", "grpc", "out", "queue_size", "summary")
+    allowed = ("metrics", "rrd", "viewer", "viewer_port", "viewer_grpc_port", "grpc", "out", "queue_size",
+               "summary")
     t = c.table(data, "outputs", "outputs", allowed)
     d = OutputSpec()
     metrics = c.get(t, "metrics", "outputs", str, d.metrics)
@@ -340,6 +376,8 @@ def _parse_outputs(c: _Checker, data: Mapping[str, Any], base_dir: Path) -> Outp
         rrd=rel(rrd),
         viewer=c.get(t, "viewer", "outputs", bool, d.viewer),
         viewer_port=c.get(t, "viewer_port", "outputs", int, d.viewer_port, _port, "must be 0..65535"),
+        viewer_grpc_port=c.get(t, "viewer_grpc_port", "outputs", int, d.viewer_grpc_port, _port,
+                               "must be 0..65535"),
         grpc=c.get(t, "grpc", "outputs", str, d.grpc),
         out=rel(out),
         queue_size=c.get(t, "queue_size", "outputs", int, d.queue_size, lambda v: v >= 1, "must be >= 1"),
@@ -354,10 +392,19 @@ def _parse_filter(c: _Checker, name: str, t: Any, path: str) -> FilterSpec | Non
     allowed = ("kind", *_FILTER_FLOAT_VECTORS, *_FILTER_FLOATS, *_FILTER_INTS, *_FILTER_BOOLS)
     for extra in sorted(set(t) - set(allowed)):
         c.fail(f"{path}.{extra}", f"unknown key (allowed: {', '.join(allowed)})")
-    kind = c.get(t, "kind", path, str, name if name in FILTER_KINDS else "", lambda v: v in FILTER_KINDS,
-                 f"must be one of {', '.join(FILTER_KINDS)}")
+    kind = c.get(
+        t,
+        "kind",
+        path,
+        str,
+        name if name in FILTER_KINDS else "",
+        lambda v: v in FILTER_KINDS,
+        f"must be one of {', '.join(FILTER_KINDS)}",
+    )
     if not kind:
-        c.fail(f"{path}.kind", f"missing: a filter named {name!r} needs kind = one of {', '.join(FILTER_KINDS)}")
+        c.fail(
+            f"{path}.kind", f"missing: a filter named {name!r} needs kind = one of {', '.join(FILTER_KINDS)}"
+        )
         return None
     settings: dict[str, Any] = {}
     for key, n in _FILTER_FLOAT_VECTORS.items():
@@ -366,10 +413,15 @@ def _parse_filter(c: _Checker, name: str, t: Any, path: str) -> FilterSpec | Non
         value = t[key]
         if isinstance(value, int | float) and not isinstance(value, bool):
             value = [float(value)] * n
-        if (not isinstance(value, list) or len(value) != n
-                or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)):
-            c.fail(f"{path}.{key}", f"must be a positive number or an array of {n} positive numbers "
-                                    f"(a diagonal), got {t[key]!r}")
+        if (
+            not isinstance(value, list)
+            or len(value) != n
+            or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
+        ):
+            c.fail(
+                f"{path}.{key}",
+                f"must be a positive number or an array of {n} positive numbers (a diagonal), got {t[key]!r}",
+            )
             continue
         if not all(math.isfinite(v) and v > 0 for v in value):
             c.fail(f"{path}.{key}", f"every entry must be finite and > 0, got {t[key]!r}")
@@ -447,8 +499,15 @@ def _parse_machine(c: _Checker, value: Any, path: str, default: MachineParams) -
         if "preset" not in value and key not in value and key not in ("D", "f0"):
             c.fail(f"{path}.{key}", "missing (give every machine constant, or a preset to start from)")
             continue
-        v = c.get(value, key, path, float, getattr(base, key),
-                  _finite if key == "D" else _positive, "must be >= 0" if key == "D" else "must be > 0")
+        v = c.get(
+            value,
+            key,
+            path,
+            float,
+            getattr(base, key),
+            _finite if key == "D" else _positive,
+            "must be >= 0" if key == "D" else "must be > 0",
+        )
         if key == "D" and v < 0:
             c.fail(f"{path}.D", f"must be >= 0, got {v!r}")
             v = 0.0
@@ -470,12 +529,31 @@ def _parse_generator(c: _Checker, t: Any, i: int, filters: tuple[FilterSpec, ...
     if not isinstance(t, Mapping):
         c.fail(path, f"must be a table, got {type(t).__name__}")
         return None
-    allowed = ("name", "pmu", "voltage", "current", "tm", "efd", "truth", "machine", "kv", "mva", "filters",
-               "paper_form")
+    allowed = (
+        "name",
+        "pmu",
+        "voltage",
+        "current",
+        "tm",
+        "efd",
+        "truth",
+        "machine",
+        "kv",
+        "mva",
+        "filters",
+        "paper_form",
+    )
     for extra in sorted(set(t) - set(allowed)):
         c.fail(f"{path}.{extra}", f"unknown key (allowed: {', '.join(allowed)})")
-    name = c.get(t, "name", path, str, "", lambda v: re.fullmatch(r"[A-Za-z][A-Za-z0-9_-]{0,31}", v) is not None,
-                 "must be 1-32 letters, digits, _ or - starting with a letter")
+    name = c.get(
+        t,
+        "name",
+        path,
+        str,
+        "",
+        lambda v: re.fullmatch(r"[A-Za-z][A-Za-z0-9_-]{0,31}", v) is not None,
+        "must be 1-32 letters, digits, _ or - starting with a letter",
+    )
     if not name:
         if "name" not in t:
             c.fail(f"{path}.name", "missing")
@@ -504,8 +582,11 @@ def _parse_generator(c: _Checker, t: Any, i: int, filters: tuple[FilterSpec, ...
             c.fail(f"{path}.machine", "missing: a preset name (gen1, gen2, gen3) or a table of constants")
         machine = machine_default
     known_machine = preset is not None or "machine" in t
-    kv_default = (WSCC_BUS_KV[int(machine.name[-1])]
-                  if known_machine and machine.name in ("gen1", "gen2", "gen3") else None)
+    kv_default = (
+        WSCC_BUS_KV[int(machine.name[-1])]
+        if known_machine and machine.name in ("gen1", "gen2", "gen3")
+        else None
+    )
     kv = c.get(t, "kv", path, float, kv_default, _positive, "must be > 0 (line-to-line kV)")
     if kv is None:
         c.fail(f"{path}.kv", "missing: the bus line-to-line voltage base in kV")
@@ -590,8 +671,16 @@ def parse_config(data: Mapping[str, Any], source: str = "", base_dir: Path | Non
         c.problems += check_noise(noise)
     if c.problems:
         raise ConfigError(c.problems, source)
-    return ServiceConfig(pmu=pmu, noise=noise, timing=timing, outputs=outputs, filters=filters,
-                         generators=generators, duration_s=duration, source=source)
+    return ServiceConfig(
+        pmu=pmu,
+        noise=noise,
+        timing=timing,
+        outputs=outputs,
+        filters=filters,
+        generators=generators,
+        duration_s=duration,
+        source=source,
+    )
 
 
 def load_config(path: str | Path | None) -> ServiceConfig:
@@ -679,10 +768,15 @@ def auto_generators(cfg_frame: Any, filters: tuple[FilterSpec, ...]) -> tuple[Ge
         k = int(match.group(1)) if match else (pmu_cfg.idcode - 10 if 11 <= pmu_cfg.idcode <= 13 else None)
         if k is None:
             continue
-        gens.append(GeneratorSpec(
-            name=f"gen{k}", block_idcode=pmu_cfg.idcode, machine=WSCC_GENERATORS[k], kv=WSCC_BUS_KV[k],
-            filters=filters,
-        ))
+        gens.append(
+            GeneratorSpec(
+                name=f"gen{k}",
+                block_idcode=pmu_cfg.idcode,
+                machine=WSCC_GENERATORS[k],
+                kv=WSCC_BUS_KV[k],
+                filters=filters,
+            )
+        )
     return tuple(gens)
 
 
@@ -696,8 +790,13 @@ def bind(config: ServiceConfig, cfg_frame: Any) -> Binding:
     specs = config.generators if config.generators is not None else auto_generators(cfg_frame, config.filters)
     if config.generators is None and not specs:
         stations = ", ".join(f"{_station(p)!r}/{p.idcode}" for p in cfg_frame.pmus)
-        problems.append(("generator", f"no PMU block named GEN1..GEN3 (or IDCODE 11..13) in the stream "
-                                      f"(blocks: {stations}); configure [[generator]] tables"))
+        problems.append(
+            (
+                "generator",
+                f"no PMU block named GEN1..GEN3 (or IDCODE 11..13) in the stream "
+                f"(blocks: {stations}); configure [[generator]] tables",
+            )
+        )
     bound = []
     for i, g in enumerate(specs):
         path = f"generator[{i}]" if config.generators is not None else g.name
@@ -711,8 +810,12 @@ def bind(config: ServiceConfig, cfg_frame: Any) -> Binding:
                 break
         if block is None:
             stations = ", ".join(f"{_station(p)!r}/{p.idcode}" for p in cfg_frame.pmus)
-            problems.append((f"{path}.pmu", f"no PMU block {g.block_station or g.block_idcode!r} in the stream "
-                                            f"(blocks: {stations})"))
+            problems.append(
+                (
+                    f"{path}.pmu",
+                    f"no PMU block {g.block_station or g.block_idcode!r} in the stream (blocks: {stations})",
+                )
+            )
             continue
         pmu_cfg = cfg_frame.pmus[block]
         phasors = _names(pmu_cfg.phasors)
@@ -722,8 +825,13 @@ def bind(config: ServiceConfig, cfg_frame: Any) -> Binding:
         cur = _find(phasors, g.current)
         for key, idx, wanted in (("voltage", v, g.voltage), ("current", cur, g.current)):
             if idx is None:
-                problems.append((f"{path}.{key}", f"no phasor {wanted!r} in block {_station(pmu_cfg)!r} "
-                                                  f"(phasors: {', '.join(phasors)})"))
+                problems.append(
+                    (
+                        f"{path}.{key}",
+                        f"no phasor {wanted!r} in block {_station(pmu_cfg)!r} "
+                        f"(phasors: {', '.join(phasors)})",
+                    )
+                )
                 ok = False
         idx_of = {}
         for key, src in (("tm", g.tm), ("efd", g.efd)):
@@ -732,9 +840,14 @@ def bind(config: ServiceConfig, cfg_frame: Any) -> Binding:
                 continue
             idx_of[key] = _find(analogs, src.channel)
             if idx_of[key] is None:
-                problems.append((f"{path}.{key}", f"no analog {src.channel!r} in block {_station(pmu_cfg)!r} "
-                                                  f"(analogs: {', '.join(analogs) or 'none'}); give a constant "
-                                                  f"instead"))
+                problems.append(
+                    (
+                        f"{path}.{key}",
+                        f"no analog {src.channel!r} in block {_station(pmu_cfg)!r} "
+                        f"(analogs: {', '.join(analogs) or 'none'}); give a constant "
+                        f"instead",
+                    )
+                )
                 ok = False
         truth_map = g.truth if g.truth is not None else DEFAULT_TRUTH
         truth_idx = []

@@ -98,19 +98,24 @@ class Daemon:
 
             grpc = out.grpc
             if out.viewer:
-                self.web_viewer = WebViewer("127.0.0.1", out.viewer_port, out.viewer_port + 786)
+                self.web_viewer = WebViewer("127.0.0.1", out.viewer_port, out.viewer_grpc_port)
                 if not self.web_viewer.wait_ready():
                     log.warning("the rerun web viewer did not start; continuing without it")
                 else:
                     grpc = grpc or self.web_viewer.grpc_url
                     log.info("rerun web viewer on %s", self.web_viewer.web_url)
             sink = RerunSink(rrd=out.rrd, grpc=grpc)
-            self.viewer_worker = SinkWorker("viewer", sink, out.queue_size,
-                                            on_drop=self.metrics.sink_dropped.labels("viewer").inc)
+            self.viewer_worker = SinkWorker(
+                "viewer", sink, out.queue_size, on_drop=self.metrics.sink_dropped.labels("viewer").inc
+            )
             self.workers.append(self.viewer_worker)
         if out.out:
-            self.file_worker = SinkWorker("file", EstimateFile(out.out), out.queue_size,
-                                          on_drop=self.metrics.sink_dropped.labels("file").inc)
+            self.file_worker = SinkWorker(
+                "file",
+                EstimateFile(out.out),
+                out.queue_size,
+                on_drop=self.metrics.sink_dropped.labels("file").inc,
+            )
             self.workers.append(self.file_worker)
 
     def _close_outputs(self) -> None:
@@ -163,13 +168,23 @@ class Daemon:
         for path, reason in binding.problems:
             log.error("cannot bind %s: %s", path, reason)
         gens = binding.generators
-        log.info("bound %d generator(s) at %.6g frames/s: %s", len(gens), binding.data_rate,
-                 ", ".join(f"{g.name} (block {g.block}, filters {', '.join(f.name for f in g.spec.filters)})"
-                           for g in gens) or "none")
+        log.info(
+            "bound %d generator(s) at %.6g frames/s: %s",
+            len(gens),
+            binding.data_rate,
+            ", ".join(
+                f"{g.name} (block {g.block}, filters {', '.join(f.name for f in g.spec.filters)})"
+                for g in gens
+            )
+            or "none",
+        )
         self.deadline_s = self.config.timing.deadline_s or binding.period_s
         if not math.isclose(self.deadline_s, self.metrics.deadline_s):
-            log.warning("deadline %.4f s (frame period) differs from the histogram edge %.4f s",
-                        self.deadline_s, self.metrics.deadline_s)
+            log.warning(
+                "deadline %.4f s (frame period) differs from the histogram edge %.4f s",
+                self.deadline_s,
+                self.metrics.deadline_s,
+            )
         self.metrics.deadline.set(self.deadline_s)
         self.metrics.generators_bound.set(len(gens))
         self.metrics.bind_generators((g.name, f.name) for g in gens for f in g.spec.filters)
@@ -181,6 +196,7 @@ class Daemon:
 
     def _drain(self) -> None:
         self._drain_scheduled = False
+        self._sync_decoder()  # the frames waiting here are decoded already: count them first
         while self.pending:
             frame, cfg, recv_ns = self.pending.popleft()
             try:
@@ -235,8 +251,12 @@ class Daemon:
 
     def _count_drop(self, outcome: FrameOutcome) -> None:
         m = self.metrics
-        {"skipped": m.frames_skipped, "duplicate": m.frames_duplicate, "out_of_order": m.frames_out_of_order,
-         "unbound": m.frames_unbound}[outcome.status].inc()
+        {
+            "skipped": m.frames_skipped,
+            "duplicate": m.frames_duplicate,
+            "out_of_order": m.frames_out_of_order,
+            "unbound": m.frames_unbound,
+        }[outcome.status].inc()
 
     def _publish(self, outcome: FrameOutcome) -> None:
         m = self.metrics
@@ -285,9 +305,15 @@ class Daemon:
         self._open_outputs()
         pmu = self.config.pmu
         self.client = PdcClient(
-            pmu.host, pmu.port, transport=pmu.transport, idcode=pmu.idcode, udp_host=pmu.udp_host,
-            udp_port=pmu.udp_port, config_kind=pmu.config_kind if pmu.config_kind in (2, 3) else 2,
-            on_frame=self.on_frame, on_state=self.on_state,
+            pmu.host,
+            pmu.port,
+            transport=pmu.transport,
+            idcode=pmu.idcode,
+            udp_host=pmu.udp_host,
+            udp_port=pmu.udp_port,
+            config_kind=pmu.config_kind if pmu.config_kind in (2, 3) else 2,
+            on_frame=self.on_frame,
+            on_state=self.on_state,
         )
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError):
@@ -322,14 +348,24 @@ class Daemon:
         dec = self.client.decoder if self.client is not None else None
         out: dict[str, Any] = {
             "data_frames": self.stats.data_frames,
-            "processed": c.processed, "skipped": c.skipped, "duplicate": c.duplicate,
-            "out_of_order": c.out_of_order, "unbound": c.unbound, "gaps": c.gaps, "missing": c.missing,
-            "invalid": c.invalid, "lost": c.lost, "filter_errors": c.filter_errors,
-            "first_t": c.first_t, "last_t": c.last_t,
-            "reconnects": self.stats.reconnects, "config_changes": self.stats.config_changes,
+            "processed": c.processed,
+            "skipped": c.skipped,
+            "duplicate": c.duplicate,
+            "out_of_order": c.out_of_order,
+            "unbound": c.unbound,
+            "gaps": c.gaps,
+            "missing": c.missing,
+            "invalid": c.invalid,
+            "lost": c.lost,
+            "filter_errors": c.filter_errors,
+            "first_t": c.first_t,
+            "last_t": c.last_t,
+            "reconnects": self.stats.reconnects,
+            "config_changes": self.stats.config_changes,
             "decoded": int(dec.frames_decoded) if dec else 0,
             "rejected": dict(dec.errors) if dec else {},
-            "deadline_s": self.deadline_s, "deadline_misses": self.stats.deadline_misses,
+            "deadline_s": self.deadline_s,
+            "deadline_misses": self.stats.deadline_misses,
             "sink_dropped": {w.name: w.dropped for w in self.workers},
             "mse": self.mse_table(),
         }
@@ -349,9 +385,19 @@ class Daemon:
 
 def _config_key(cfg: Any) -> Any:
     """What makes two configuration frames bind the same way (blocks, channels, rate, CFGCNT)."""
-    return (getattr(cfg, "data_rate", None), tuple(
-        (p.idcode, p.station, tuple(ch.name for ch in p.phasors), tuple(ch.name for ch in p.analogs), p.cfgcnt)
-        for p in cfg.pmus))
+    return (
+        getattr(cfg, "data_rate", None),
+        tuple(
+            (
+                p.idcode,
+                p.station,
+                tuple(ch.name for ch in p.phasors),
+                tuple(ch.name for ch in p.analogs),
+                p.cfgcnt,
+            )
+            for p in cfg.pmus
+        ),
+    )
 
 
 def run(config: ServiceConfig) -> int:

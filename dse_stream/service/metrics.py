@@ -24,14 +24,44 @@ STAGES = ("queue", "estimate", "publish")
 measurements, noise and every filter, ``publish`` metrics and hand-off to the sink queues."""
 SINKS = ("viewer", "file")
 REJECT_REASONS = (
-    "bad_sync", "bad_version", "crc_mismatch", "truncated", "frame_size_out_of_range", "unknown_frame_type",
-    "config_mismatch", "unknown_idcode", "missing_config", "invalid_field", "fragment_error", "other",
+    "bad_sync",
+    "bad_version",
+    "crc_mismatch",
+    "truncated",
+    "frame_size_out_of_range",
+    "unknown_frame_type",
+    "config_mismatch",
+    "unknown_idcode",
+    "missing_config",
+    "invalid_field",
+    "fragment_error",
+    "other",
 )
 CONNECTION_STATES = ("connecting", "configuring", "streaming", "backoff", "stopped")
 """The PDC client's states (dse_stream.c37118.aio.PdcClient)."""
 
-_BASE_BUCKETS = (0.0001, 0.00025, 0.0005, 0.001, 0.002, 0.004, 0.008, 0.012, 0.015, 0.016, 0.018, 0.02,
-                 0.025, 0.0333, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5)
+_BASE_BUCKETS = (
+    0.0001,
+    0.00025,
+    0.0005,
+    0.001,
+    0.002,
+    0.004,
+    0.008,
+    0.012,
+    0.015,
+    0.016,
+    0.018,
+    0.02,
+    0.025,
+    0.0333,
+    0.05,
+    0.1,
+    0.25,
+    0.5,
+    1.0,
+    2.5,
+)
 
 
 def buckets_for(deadline_s: float) -> tuple[float, ...]:
@@ -49,55 +79,106 @@ class Metrics:
         self.deadline_s = deadline_s
         r = self.registry
         b = buckets_for(deadline_s)
-        self.frames_received = Counter("dse_frames_received", "Frames read off the link: decoded plus rejected",
-                                       registry=r)
-        self.frames_decoded = Counter("dse_frames_decoded", "Frames decoded (data, configuration, others)",
-                                      registry=r)
+        self.frames_received = Counter(
+            "dse_frames_received", "Frames read off the link: decoded plus rejected", registry=r
+        )
+        self.frames_decoded = Counter(
+            "dse_frames_decoded", "Frames decoded (data, configuration, others)", registry=r
+        )
         self.data_frames = Counter("dse_data_frames", "Data frames decoded", registry=r)
-        self.frames_rejected = Counter("dse_frames_rejected", "Undecodable frames, by decoder error kind",
-                                       ["reason"], registry=r)
-        self.frames_processed = Counter("dse_frames_processed", "Data frames run through the filters", registry=r)
+        self.frames_rejected = Counter(
+            "dse_frames_rejected", "Undecodable frames, by decoder error kind", ["reason"], registry=r
+        )
+        self.frames_processed = Counter(
+            "dse_frames_processed", "Data frames run through the filters", registry=r
+        )
         self.frames_skipped = Counter("dse_frames_skipped", "Stale frames skipped while behind", registry=r)
-        self.frames_out_of_order = Counter("dse_frames_out_of_order", "Frames older than the newest seen, dropped",
-                                           registry=r)
-        self.frames_duplicate = Counter("dse_frames_duplicate", "Frames with the newest seen timestamp, dropped",
-                                        registry=r)
-        self.frames_unbound = Counter("dse_frames_unbound", "Data frames with no usable channel binding",
-                                      registry=r)
+        self.frames_out_of_order = Counter(
+            "dse_frames_out_of_order", "Frames older than the newest seen, dropped", registry=r
+        )
+        self.frames_duplicate = Counter(
+            "dse_frames_duplicate", "Frames with the newest seen timestamp, dropped", registry=r
+        )
+        self.frames_unbound = Counter(
+            "dse_frames_unbound", "Data frames with no usable channel binding", registry=r
+        )
         self.gaps = Counter("dse_gaps", "Timestamp gaps bridged by multi-step prediction", registry=r)
-        self.frames_missing = Counter("dse_frames_missing", "Frames missing inside timestamp gaps", registry=r)
-        self.invalid = Counter("dse_invalid_measurements", "Generator-frames with bad STAT or NaN (predict only)",
-                               ["generator"], registry=r)
-        self.reinitialised = Counter("dse_filter_reinitialisations",
-                                     "Filter restarts (reconnect, configuration change, long gap, filter error)",
-                                     registry=r)
-        self.processing = Histogram("dse_processing_seconds",
-                                    "Per frame: socket read to estimates published (s)", buckets=b, registry=r)
-        self.stage = Histogram("dse_stage_seconds", "Per frame and stage (s)", ["stage"], buckets=b, registry=r)
-        self.data_age = Histogram("dse_data_age_seconds",
-                                  "Per frame: publish wall time minus the frame's PMU timestamp (s)",
-                                  buckets=b, registry=r)
-        self.deadline_misses = Counter("dse_deadline_misses", "Frames whose processing exceeded the deadline",
-                                       registry=r)
-        self.deadline = Gauge("dse_deadline_seconds", "The processing deadline (one frame period)", registry=r)
+        self.frames_missing = Counter(
+            "dse_frames_missing", "Frames missing inside timestamp gaps", registry=r
+        )
+        self.invalid = Counter(
+            "dse_invalid_measurements",
+            "Generator-frames with bad STAT or NaN (predict only)",
+            ["generator"],
+            registry=r,
+        )
+        self.reinitialised = Counter(
+            "dse_filter_reinitialisations",
+            "Filter restarts (reconnect, configuration change, long gap, filter error)",
+            registry=r,
+        )
+        self.processing = Histogram(
+            "dse_processing_seconds",
+            "Per frame: socket read to estimates published (s)",
+            buckets=b,
+            registry=r,
+        )
+        self.stage = Histogram(
+            "dse_stage_seconds", "Per frame and stage (s)", ["stage"], buckets=b, registry=r
+        )
+        self.data_age = Histogram(
+            "dse_data_age_seconds",
+            "Per frame: publish wall time minus the frame's PMU timestamp (s)",
+            buckets=b,
+            registry=r,
+        )
+        self.deadline_misses = Counter(
+            "dse_deadline_misses", "Frames whose processing exceeded the deadline", registry=r
+        )
+        self.deadline = Gauge(
+            "dse_deadline_seconds", "The processing deadline (one frame period)", registry=r
+        )
         self.deadline.set(deadline_s)
-        self.state = Gauge("dse_state_estimate", "Latest state estimate (rad for delta, pu otherwise)",
-                           ["generator", "filter", "state"], registry=r)
-        self.variance = Gauge("dse_state_variance", "Latest covariance diagonal of the estimate",
-                              ["generator", "filter", "state"], registry=r)
-        self.truth = Gauge("dse_state_truth", "Latest true state from the stream's truth channels",
-                           ["generator", "state"], registry=r)
-        self.nis = Gauge("dse_nis", "Normalised innovation squared of the latest update (expect 2)",
-                         ["generator", "filter"], registry=r)
-        self.mse = Gauge("dse_mse", "Running mean squared error against the truth since the last initialisation",
-                         ["generator", "filter", "state"], registry=r)
-        self.connection = Gauge("dse_connection_state", "1 for the link's current state, 0 for the others",
-                                ["state"], registry=r)
+        self.state = Gauge(
+            "dse_state_estimate",
+            "Latest state estimate (rad for delta, pu otherwise)",
+            ["generator", "filter", "state"],
+            registry=r,
+        )
+        self.variance = Gauge(
+            "dse_state_variance",
+            "Latest covariance diagonal of the estimate",
+            ["generator", "filter", "state"],
+            registry=r,
+        )
+        self.truth = Gauge(
+            "dse_state_truth",
+            "Latest true state from the stream's truth channels",
+            ["generator", "state"],
+            registry=r,
+        )
+        self.nis = Gauge(
+            "dse_nis",
+            "Normalised innovation squared of the latest update (expect 2)",
+            ["generator", "filter"],
+            registry=r,
+        )
+        self.mse = Gauge(
+            "dse_mse",
+            "Running mean squared error against the truth since the last initialisation",
+            ["generator", "filter", "state"],
+            registry=r,
+        )
+        self.connection = Gauge(
+            "dse_connection_state", "1 for the link's current state, 0 for the others", ["state"], registry=r
+        )
         self.reconnects = Counter("dse_reconnects", "Connections re-established after a loss", registry=r)
-        self.config_changes = Counter("dse_config_changes", "Configuration frames that changed the binding",
-                                      registry=r)
-        self.sink_dropped = Counter("dse_sink_dropped", "Records dropped because a sink queue was full",
-                                    ["stage"], registry=r)
+        self.config_changes = Counter(
+            "dse_config_changes", "Configuration frames that changed the binding", registry=r
+        )
+        self.sink_dropped = Counter(
+            "dse_sink_dropped", "Records dropped because a sink queue was full", ["stage"], registry=r
+        )
         self.generators_bound = Gauge("dse_generators_bound", "Generators bound to the stream", registry=r)
         for reason in REJECT_REASONS:
             self.frames_rejected.labels(reason)
@@ -144,8 +225,15 @@ class Metrics:
     def observe_stage(self, stage: str, seconds: float) -> None:
         self._stage[stage].observe(seconds)
 
-    def publish_estimate(self, gen: str, flt: str, mean: Sequence[float], var: Sequence[float], nis: float,
-                         mse: Sequence[float] | None) -> None:
+    def publish_estimate(
+        self,
+        gen: str,
+        flt: str,
+        mean: Sequence[float],
+        var: Sequence[float],
+        nis: float,
+        mse: Sequence[float] | None,
+    ) -> None:
         states, variances, nis_g, mse_g = self._per_gen[(gen, flt)]
         for k in range(len(STATE_NAMES)):
             states[k].set(mean[k])

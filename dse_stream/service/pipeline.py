@@ -109,8 +109,17 @@ def default_covariances(p: MachineParams, period: float, R: np.ndarray, x_of_pq)
     return 0.5 * (P0 + P0.T), Q
 
 
-def build_filter(spec: FilterSpec, bound: BoundGenerator, x0: np.ndarray, P0: np.ndarray, Q: np.ndarray,
-                 R: np.ndarray, noise_model: Any | None, period: float, seed: int) -> Any:
+def build_filter(
+    spec: FilterSpec,
+    bound: BoundGenerator,
+    x0: np.ndarray,
+    P0: np.ndarray,
+    Q: np.ndarray,
+    R: np.ndarray,
+    noise_model: Any | None,
+    period: float,
+    seed: int,
+) -> Any:
     """A filter of the estimation core for one generator, started at ``x0`` ``(4,)``.
 
     The filter table's ``q``, ``r``, ``p0`` (diagonals) replace the defaults; ``ensemble`` is the EnKF's
@@ -126,9 +135,11 @@ def build_filter(spec: FilterSpec, bound: BoundGenerator, x0: np.ndarray, P0: np
         R = np.diag(st.pop("r"))
     if "p0" in st:
         P0 = np.diag(st.pop("p0"))
-    opts: dict[str, Any] = {"paper_form": bool(st.pop("paper_form", bound.spec.paper_form)),
-                            "dt_nominal": period}
-    for key in ("alpha", "beta", "kappa"):
+    opts: dict[str, Any] = {
+        "paper_form": bool(st.pop("paper_form", bound.spec.paper_form)),
+        "dt_nominal": period,
+    }
+    for key in ("alpha", "beta", "kappa", "huber_c"):
         if key in st:
             opts[key] = st.pop(key)
     if spec.kind == "enkf":
@@ -139,7 +150,9 @@ def build_filter(spec: FilterSpec, bound: BoundGenerator, x0: np.ndarray, P0: np
         if noise_model is not None and noise_model.is_mixture and "r" not in spec.settings:
             opts["mixture"] = MeasurementNoise(noise_model.channels)
         else:
-            opts["mixture"] = MeasurementNoise(tuple(GaussianMixture([1.0], [0.0], [R[i, i]]) for i in range(2)))
+            opts["mixture"] = MeasurementNoise(
+                tuple(GaussianMixture([1.0], [0.0], [R[i, i]]) for i in range(2))
+            )
         R = None
     st.pop("seed", None)
     st.pop("inflation", None)
@@ -161,7 +174,8 @@ def interpolate_inputs(u0: np.ndarray, u1: np.ndarray, f: float) -> np.ndarray:
 class Measurement:
     """One generator's quantities in one frame, per unit on the system base.
 
-    ``t`` PMU timestamp (s since the epoch); ``pt``, ``qt`` terminal power (pu); ``vt`` (pu) and ``theta`` (rad)
+    ``t`` PMU timestamp (s since the epoch); ``pt``, ``qt`` terminal power (pu); ``vt`` (pu) and ``theta``
+    (rad)
     the terminal voltage; ``tm``, ``efd`` the inputs (pu); ``truth`` ``(4,)`` the true states where the
     stream carries them (NaN elsewhere); ``valid`` false when the block's STAT flags bad data or a needed
     value is missing.
@@ -263,8 +277,17 @@ def measurement_of(frame: Any, g: BoundGenerator) -> Measurement:
     truth = np.array([math.nan if k is None else float(analogs[k]) for k in g.truth_index])
     values = (s.real, s.imag, abs(v), tm, efd)
     valid = all(math.isfinite(x) for x in values) and not _stat_bad(block.stat)
-    return Measurement(t=float(frame.time.seconds), pt=s.real, qt=s.imag, vt=abs(v),
-                       theta=math.atan2(v.imag, v.real), tm=tm, efd=efd, truth=truth, valid=valid)
+    return Measurement(
+        t=float(frame.time.seconds),
+        pt=s.real,
+        qt=s.imag,
+        vt=abs(v),
+        theta=math.atan2(v.imag, v.real),
+        tm=tm,
+        efd=efd,
+        truth=truth,
+        valid=valid,
+    )
 
 
 def _stat_bad(stat: Any) -> bool:
@@ -319,8 +342,9 @@ class Pipeline:
         """(Re)binds the channels to ``cfg_frame``; all filters restart from the next good frames."""
         self.binding = bind(self.config, cfg_frame)
         base = self.config.noise.seed
-        self.tracks = [_Track(g, self._noise_model, base + 1000 * (i + 1))
-                       for i, g in enumerate(self.binding.generators)]
+        self.tracks = [
+            _Track(g, self._noise_model, base + 1000 * (i + 1)) for i, g in enumerate(self.binding.generators)
+        ]
         self._last_seen = None
         self.counts.reinitialised += 1
         return self.binding
@@ -476,9 +500,10 @@ class Pipeline:
         P0, Q = default_covariances(machine, self.period_s, R / len(ms), x_of)
         last = ms[-1]
         u0 = last.inputs
-        tr.filters = {spec.name: build_filter(spec, tr.bound, x0, P0, Q, R, model, self.period_s,
-                                              tr.filter_seed + k)
-                      for k, spec in enumerate(tr.bound.spec.filters)}
+        tr.filters = {
+            spec.name: build_filter(spec, tr.bound, x0, P0, Q, R, model, self.period_s, tr.filter_seed + k)
+            for k, spec in enumerate(tr.bound.spec.filters)
+        }
         tr.last_t = last.t
         tr.last_u = u0
         tr.init_buffer = []

@@ -74,45 +74,106 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "run",
         help="estimate generator states live from a C37.118 stream",
         description="Connect to a PMU/PDC stream (by default `pmu-emulator serve` on 127.0.0.1:4712), inject "
-                    "the configured measurement noise, run the UKF, EnKF and Gaussian-sum UKF for each "
-                    "generator and publish estimates, metrics and latency. With no options it estimates "
-                    "every GEN1..GEN3 block of the stream. See docs/operations.md.",
+        "the configured measurement noise, run the UKF, EnKF and Gaussian-sum UKF for each "
+        "generator and publish estimates, metrics and latency. With no options it estimates "
+        "every GEN1..GEN3 block of the stream. See docs/operations.md.",
     )
-    p.add_argument("--config", metavar="FILE", type=Path, default=None,
-                   help="TOML configuration (see docs/operations.md); every error is reported with its key "
-                        "before anything connects; the flags below override it")
-    p.add_argument("--pmu", metavar="HOST:PORT", type=_host_port, default=None,
-                   help="the PMU/PDC to connect to (default 127.0.0.1:4712; for --transport udp, where "
-                        "commands are sent)")
-    p.add_argument("--transport", choices=TRANSPORTS, default=None,
-                   help="tcp: commands and data over TCP (default); udp: data arrives on a UDP listener "
-                        "(--udp-listen), commands sent by UDP; tcp-udp: commands over TCP, data over UDP")
-    p.add_argument("--udp-listen", metavar="HOST:PORT", type=_host_port, default=None,
-                   help="where to listen for UDP data (default 127.0.0.1:4713; port 0 = any free port)")
-    p.add_argument("--idcode", type=_idcode, default=None,
-                   help="the stream IDCODE put in commands (default 1, the emulator's)")
-    p.add_argument("--noise", metavar="paper|none|FILE", default=None,
-                   help="measurement noise added to P and Q after decoding: a preset name (paper, the "
-                        "default: bimodal mixture, variances 1e-4/1e-3, weights 0.9/0.1), none (for real, "
-                        "already noisy streams), or a TOML/JSON noise file")
-    p.add_argument("--metrics", metavar="HOST:PORT", type=_metrics, default=None,
-                   help="serve Prometheus metrics on http://HOST:PORT/metrics (e.g. 127.0.0.1:9108; off by "
-                        "default; bind 127.0.0.1 unless you mean to expose it)")
-    p.add_argument("--rrd", metavar="FILE", default=None,
-                   help="write the Rerun recording (dashboard data and blueprint) to FILE.rrd")
-    p.add_argument("--viewer", action="store_true", default=None,
-                   help="serve the Rerun web viewer on http://127.0.0.1:9090 (loopback only) and stream to it")
-    p.add_argument("--out", metavar="FILE", type=_out, default=None,
-                   help="write estimate rows (time, generator, filter, states, covariance diagonal, NIS) to "
-                        "FILE.csv or FILE.parquet")
-    p.add_argument("--duration", metavar="S", type=_duration, default=None,
-                   help="stop by itself after S seconds (default: run until SIGINT/SIGTERM)")
-    p.add_argument("--seed", type=_seed, default=None,
-                   help="seed of the injected noise and of the EnKF (default 0); same seed, same numbers")
-    p.add_argument("--quiet", action="store_true",
-                   help="no live summary line (it is shown only when stdout is a terminal anyway)")
-    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"),
-                   help="stderr log level (default INFO)")
+    p.add_argument(
+        "--config",
+        metavar="FILE",
+        type=Path,
+        default=None,
+        help="TOML configuration (see docs/operations.md); every error is reported with its key "
+        "before anything connects; the flags below override it",
+    )
+    p.add_argument(
+        "--pmu",
+        metavar="HOST:PORT",
+        type=_host_port,
+        default=None,
+        help="the PMU/PDC to connect to (default 127.0.0.1:4712; for --transport udp, where "
+        "commands are sent)",
+    )
+    p.add_argument(
+        "--transport",
+        choices=TRANSPORTS,
+        default=None,
+        help="tcp: commands and data over TCP (default); udp: data arrives on a UDP listener "
+        "(--udp-listen), commands sent by UDP; tcp-udp: commands over TCP, data over UDP",
+    )
+    p.add_argument(
+        "--udp-listen",
+        metavar="HOST:PORT",
+        type=_host_port,
+        default=None,
+        help="where to listen for UDP data (default 127.0.0.1:4713; port 0 = any free port)",
+    )
+    p.add_argument(
+        "--idcode",
+        type=_idcode,
+        default=None,
+        help="the stream IDCODE put in commands (default 1, the emulator's)",
+    )
+    p.add_argument(
+        "--noise",
+        metavar="paper|none|FILE",
+        default=None,
+        help="measurement noise added to P and Q after decoding: a preset name (paper, the "
+        "default: bimodal mixture, variances 1e-4/1e-3, weights 0.9/0.1), none (for real, "
+        "already noisy streams), or a TOML/JSON noise file",
+    )
+    p.add_argument(
+        "--metrics",
+        metavar="HOST:PORT",
+        type=_metrics,
+        default=None,
+        help="serve Prometheus metrics on http://HOST:PORT/metrics (e.g. 127.0.0.1:9108; off by "
+        "default; bind 127.0.0.1 unless you mean to expose it)",
+    )
+    p.add_argument(
+        "--rrd",
+        metavar="FILE",
+        default=None,
+        help="write the Rerun recording (dashboard data and blueprint) to FILE.rrd",
+    )
+    p.add_argument(
+        "--viewer",
+        action="store_true",
+        default=None,
+        help="serve the Rerun web viewer on http://127.0.0.1:9090 (loopback only) and stream to it",
+    )
+    p.add_argument(
+        "--out",
+        metavar="FILE",
+        type=_out,
+        default=None,
+        help="write estimate rows (time, generator, filter, states, covariance diagonal, NIS) to "
+        "FILE.csv or FILE.parquet",
+    )
+    p.add_argument(
+        "--duration",
+        metavar="S",
+        type=_duration,
+        default=None,
+        help="stop by itself after S seconds (default: run until SIGINT/SIGTERM)",
+    )
+    p.add_argument(
+        "--seed",
+        type=_seed,
+        default=None,
+        help="seed of the injected noise and of the EnKF (default 0); same seed, same numbers",
+    )
+    p.add_argument(
+        "--quiet",
+        action="store_true",
+        help="no live summary line (it is shown only when stdout is a terminal anyway)",
+    )
+    p.add_argument(
+        "--log-level",
+        default="INFO",
+        choices=("DEBUG", "INFO", "WARNING", "ERROR"),
+        help="stderr log level (default INFO)",
+    )
     p.set_defaults(func=main)
     return p
 
@@ -150,19 +211,26 @@ def build_config(args: argparse.Namespace) -> ServiceConfig:
         out = replace(out, summary=False)
     filters = cfg.filters
     if args.seed is not None:
-        filters = tuple(replace(f, settings={**f.settings, "seed": args.seed + 1 + i}) if f.kind == "enkf" else f
-                        for i, f in enumerate(filters))
+        filters = tuple(
+            replace(f, settings={**f.settings, "seed": args.seed + 1 + i}) if f.kind == "enkf" else f
+            for i, f in enumerate(filters)
+        )
     gens = cfg.generators
     if gens is not None and args.seed is not None:
         by_name = {f.name: f for f in filters}
         gens = tuple(replace(g, filters=tuple(by_name.get(f.name, f) for f in g.filters)) for g in gens)
     duration = args.duration if args.duration is not None else cfg.duration_s
-    return replace(cfg, pmu=pmu, noise=noise, outputs=out, filters=filters, generators=gens, duration_s=duration)
+    return replace(
+        cfg, pmu=pmu, noise=noise, outputs=out, filters=filters, generators=gens, duration_s=duration
+    )
 
 
 def main(args: argparse.Namespace) -> int:
-    logging.basicConfig(level=getattr(logging, args.log_level), stream=sys.stderr,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=getattr(logging, args.log_level),
+        stream=sys.stderr,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
     try:
         config = build_config(args)
     except ConfigError as exc:

@@ -21,8 +21,16 @@ from dse_stream.service.pipeline import FrameOutcome
 
 log = logging.getLogger(__name__)
 
-ROW_COLUMNS = ("time", "generator", "filter", *STATE_NAMES, *(f"var_{s}" for s in STATE_NAMES), "nis",
-               "updated", "predict_steps")
+ROW_COLUMNS = (
+    "time",
+    "generator",
+    "filter",
+    *STATE_NAMES,
+    *(f"var_{s}" for s in STATE_NAMES),
+    "nis",
+    "updated",
+    "predict_steps",
+)
 """Estimate rows: ``time`` PMU timestamp (s since the epoch), the states (rad, pu, pu, pu), the covariance
 diagonal, the update's NIS (empty/NaN without one), whether the frame updated, prediction steps taken."""
 
@@ -38,8 +46,9 @@ class Sink(Protocol):
 class SinkWorker:
     """A daemon thread feeding one sink from a bounded queue; ``put`` drops (and counts) when it is full."""
 
-    def __init__(self, name: str, sink: Sink, maxsize: int = 10_000,
-                 on_drop: Callable[[], None] | None = None) -> None:
+    def __init__(
+        self, name: str, sink: Sink, maxsize: int = 10_000, on_drop: Callable[[], None] | None = None
+    ) -> None:
         self.name = name
         self.sink = sink
         self.queue: queue.Queue[Any] = queue.Queue(maxsize)
@@ -100,8 +109,18 @@ def estimate_rows(outcome: FrameOutcome) -> list[tuple]:
     rows = []
     for gf in outcome.generators:
         for e in gf.estimates:
-            rows.append((e.t, e.generator, e.filter, *map(float, e.mean), *map(float, e.var), float(e.nis),
-                         e.updated, e.predict_steps))
+            rows.append(
+                (
+                    e.t,
+                    e.generator,
+                    e.filter,
+                    *map(float, e.mean),
+                    *map(float, e.var),
+                    float(e.nis),
+                    e.updated,
+                    e.predict_steps,
+                )
+            )
     return rows
 
 
@@ -142,8 +161,10 @@ class EstimateFile:
         import pyarrow as pa
 
         cols = list(zip(*rows, strict=True))
-        arrays = [pa.array(np.asarray(c) if i not in (1, 2) else list(c), type=self._schema.field(i).type)
-                  for i, c in enumerate(cols)]
+        arrays = [
+            pa.array(np.asarray(c) if i not in (1, 2) else list(c), type=self._schema.field(i).type)
+            for i, c in enumerate(cols)
+        ]
         self._parquet.write_table(pa.Table.from_arrays(arrays, schema=self._schema))
 
     def close(self) -> None:

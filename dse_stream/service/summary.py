@@ -32,8 +32,13 @@ class Summary:
         self._last_frames, self._last_time = frames, now
         recent = np.frombuffer(daemon.stats.processing, dtype=float)[-600:]
         p99 = float(np.percentile(recent, 99) * 1e3) if recent.size else math.nan
-        parts = [f"frames {frames}", f"{rate:5.1f}/s", f"p99 {p99:.2f} ms",
-                 f"misses {daemon.stats.deadline_misses}", f"state {getattr(daemon.client, 'state', '?')}"]
+        parts = [
+            f"frames {frames}",
+            f"{rate:5.1f}/s",
+            f"p99 {p99:.2f} ms",
+            f"misses {daemon.stats.deadline_misses}",
+            f"state {getattr(daemon.client, 'state', '?')}",
+        ]
         for gen, filters in daemon.mse_table().items():
             parts.append(f"mse(delta) {gen} " + " ".join(f"{f} {v[0]:.1e}" for f, v in filters.items()))
         return "  ".join(parts)

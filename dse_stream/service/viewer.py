@@ -56,15 +56,27 @@ def blueprint(generators: tuple[str, ...], filters: tuple[str, ...]) -> Any:
 
     tabs = []
     for g in generators:
-        states = [rrb.TimeSeriesView(origin=f"/{g}/state/{s}", name=f"{g} {s} ({u})")
-                  for s, u in zip(STATE_NAMES, STATE_UNITS, strict=True)]
-        errors = [rrb.TimeSeriesView(origin=f"/{g}/sq_err/{s}", name=f"{g} {s} squared error")
-                  for s in STATE_NAMES]
-        bottom = [rrb.TimeSeriesView(origin=f"/{g}/power/P", name=f"{g} P (pu) raw and noisy"),
-                  rrb.TimeSeriesView(origin=f"/{g}/power/Q", name=f"{g} Q (pu) raw and noisy"),
-                  rrb.TimeSeriesView(origin="/timing", name="processing time (ms) vs deadline")]
-        tabs.append(rrb.Vertical(rrb.Grid(*states, grid_columns=2), rrb.Grid(*errors, grid_columns=4),
-                                 rrb.Horizontal(*bottom), row_shares=[3, 1, 1.5], name=g))
+        states = [
+            rrb.TimeSeriesView(origin=f"/{g}/state/{s}", name=f"{g} {s} ({u})")
+            for s, u in zip(STATE_NAMES, STATE_UNITS, strict=True)
+        ]
+        errors = [
+            rrb.TimeSeriesView(origin=f"/{g}/sq_err/{s}", name=f"{g} {s} squared error") for s in STATE_NAMES
+        ]
+        bottom = [
+            rrb.TimeSeriesView(origin=f"/{g}/power/P", name=f"{g} P (pu) raw and noisy"),
+            rrb.TimeSeriesView(origin=f"/{g}/power/Q", name=f"{g} Q (pu) raw and noisy"),
+            rrb.TimeSeriesView(origin="/timing", name="processing time (ms) vs deadline"),
+        ]
+        tabs.append(
+            rrb.Vertical(
+                rrb.Grid(*states, grid_columns=2),
+                rrb.Grid(*errors, grid_columns=4),
+                rrb.Horizontal(*bottom),
+                row_shares=[3, 1, 1.5],
+                name=g,
+            )
+        )
     return rrb.Blueprint(rrb.Tabs(*tabs), collapse_panels=True)
 
 
@@ -90,7 +102,6 @@ class RerunSink:
         self.samples: dict[str, int] = defaultdict(int)
 
     def write(self, batch: list[Any]) -> None:
-        rr = self.rr
         series: dict[str, tuple[list[float], list[float]]] = defaultdict(lambda: ([], []))
 
         def add(path: str, t: float, v: float) -> None:
@@ -129,8 +140,11 @@ class RerunSink:
     def _flush(self, series: dict[str, tuple[list[float], list[float]]]) -> None:
         rr = self.rr
         for path, (ts, vs) in series.items():
-            self.rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, timestamp=np.asarray(ts))],
-                                  columns=rr.Scalars.columns(scalars=np.asarray(vs)))
+            self.rec.send_columns(
+                path,
+                indexes=[rr.TimeColumn(TIMELINE, timestamp=np.asarray(ts))],
+                columns=rr.Scalars.columns(scalars=np.asarray(vs)),
+            )
             self.samples[path] += len(ts)
 
     def close(self) -> None:
@@ -150,8 +164,19 @@ class WebViewer:
         self.grpc_url = f"rerun+http://{host}:{grpc_port}/proxy"
         self.web_url = f"http://{host}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{host}%3A{grpc_port}%2Fproxy"
         self.proc = subprocess.Popen(
-            [exe, "--serve-web", "--bind", host, "--web-viewer-port", str(web_port), "--port", str(grpc_port)],
-            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            [
+                exe,
+                "--serve-web",
+                "--bind",
+                host,
+                "--web-viewer-port",
+                str(web_port),
+                "--port",
+                str(grpc_port),
+            ],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
         )
 
     def wait_ready(self, timeout: float = 10.0) -> bool:

@@ -78,7 +78,7 @@ def _paired_block(runs: dict[str, list], window: str, seed: int) -> dict:
     return out
 
 
-def _consistency(runs: list, n_dof: int) -> dict:
+def _consistency(runs: list, n_dof: int, t: np.ndarray | None = None) -> dict:
     nees = np.array([r.nees for r in runs])[:, 1:]  # frame 0 is the initial guess, not a filter output
     nis = np.array([r.nis for r in runs])[:, 1:]
     n_runs = nees.shape[0]
@@ -101,6 +101,9 @@ def _consistency(runs: list, n_dof: int) -> dict:
             "frames_below": float((per_frame < lo).mean()),
             "median": float(np.median(arr[finite])),
         }
+        if t is not None and np.isfinite(per_frame).any():
+            k = int(np.nanargmax(per_frame))
+            out[key]["peak"] = {"value": float(per_frame[k]), "t": float(t[1:][k])}
     return out
 
 
@@ -192,7 +195,7 @@ def summarise(result) -> dict:
         "paper_table_I": PAPER_TABLE_I,
         "mse": {w: {f: _mse_block(rs, w, seed) for f, rs in main.runs.items()} for w in WINDOWS},
         "paired": {w: _paired_block(main.runs, w, seed) for w in WINDOWS},
-        "consistency": {f: _consistency(rs, 4) for f, rs in main.runs.items()},
+        "consistency": {f: _consistency(rs, 4, truth.t) for f, rs in main.runs.items()},
         "divergences": {
             f: {"runs": int(sum(r.diverged for r in rs)), "of": n_runs} for f, rs in main.runs.items()
         },
@@ -268,8 +271,8 @@ def markdown(summary: dict, figure_dir: str = ".", figure_prefix: str = "") -> s
     add(
         "\nMSE is the mean over frames of the squared estimation error (delta error wrapped to [-pi, pi)), "
         "then the mean over runs; the interval is the Student-t 95 % interval of that mean (bootstrap "
-        "intervals are in results.json). The paper's numbers come from one RTDS run each and are printed "
-        "without units or intervals.\n"
+        "intervals are in results.json). The paper gives one number per cell, without units, interval or "
+        "number of runs, for its RTDS simulation (whose machine and network models are not ours).\n"
     )
     add("### What these runs show (computed from the numbers above)\n")
     for line in findings(s):
@@ -477,6 +480,16 @@ def findings(s: dict) -> list[str]:
         if f in mse:
             r = [mse[f][x]["mean"] / p for x, p in zip(states, s["paper_table_I"][f], strict=True)]
             out.append(f"{label[f]} MSE here / Table I: {', '.join(f'{v:.2g}' for v in r)} (x1..x4).")
+    peaks = {f: c["nees"].get("peak") for f, c in s["consistency"].items()}
+    if all(peaks.values()):
+        out.append(
+            "Consistency: average NEES over the run "
+            + ", ".join(f"{label[f]} {c['nees']['average']:.2f}" for f, c in s["consistency"].items())
+            + " (4 if consistent: below 4 means the filters' covariance is larger than their error); the "
+            "per-frame average peaks at "
+            + ", ".join(f"{label[f]} {p['value']:.3g} (t = {p['t']:.3f} s)" for f, p in peaks.items())
+            + "."
+        )
     n_div = {f: d["runs"] for f, d in s["divergences"].items()}
     out.append("Divergent runs: " + ", ".join(f"{label[f]} {v}" for f, v in n_div.items()) + ".")
     out.append(

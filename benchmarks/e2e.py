@@ -1,0 +1,234 @@
+"""End to end: `pmu-emulator serve` and `dse-stream run` on loopback, per-frame processing time and data age.
+
+    python benchmarks/e2e.py [--seconds 60] [--scale 3,6,12,24,48] [--scale-seconds 15] [--json FILE]
+
+1. One generator (gen 2, the paper's machine) with all filters (UKF, EnKF with 100 members, Gaussian-sum
+   UKF, Huber UKF), the paper's noise, 60 frames/s over TCP for ``--seconds``: median, p99 and max of the
+   processing time (bytes read off the socket -> estimates published), data age (estimates published - PMU
+   timestamp), deadline misses (> 1/60 s). Peer in the same run: the same frames through the pipeline alone
+   (no sockets, no metrics) in-process, so the ratio says what the I/O and bookkeeping cost. Goal (issue
+   5): p99 <= 1 ms.
+2. Scale: one daemon estimating G generators (G/3 copies of each of the stream's GEN1..GEN3 blocks, each
+   copy with its own filters and noise seed) for ``--scale-seconds`` at each G; the largest G whose p99 stays
+   within the deadline is reported. One emulated PMU stream feeds them: the daemon reads one stream.
+
+Figures are from this machine, which is shared: the p99 moves with whatever else runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+DEADLINE = 1.0 / 60.0
+ALL_FILTERS = ("ukf", "enkf", "gsukf", "hukf")
+
+
+def start_emulator(log: Path, seconds: float) -> tuple[subprocess.Popen, int]:
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "pmu_emulator.cli",
+            "serve",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            "0",
+            "--duration",
+            str(seconds),
+        ],
+        stdout=log.open("wb"),
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+        cwd=ROOT,
+        start_new_session=True,
+    )
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        m = re.search(r"on 127\.0\.0\.1:(\d+)", log.read_text(errors="replace"))
+        if m:
+            return proc, int(m.group(1))
+        if proc.poll() is not None:
+            break
+        time.sleep(0.1)
+    proc.kill()
+    raise SystemExit(f"the emulator did not start:\n{log.read_text(errors='replace')[-2000:]}")
+
+
+def config_toml(generators: list[tuple[str, int]], filters=ALL_FILTERS) -> str:
+    lines = ["[noise]", 'model = "paper"', "seed = 1", "[outputs]", "summary = false"]
+    for f in filters:
+        lines += [f"[filters.{f}]", f'kind = "{f}"']
+    for name, k in generators:
+        lines += [
+            "[[generator]]",
+            f'name = "{name}"',
+            f"pmu = {10 + k}",
+            f'machine = "gen{k}"',
+            f"filters = {json.dumps(list(filters))}",
+        ]
+    return "\n".join(lines) + "\n"
+
+
+def run_daemon(port: int, cfg_text: str, seconds: float, work: Path, tag: str) -> dict:
+    cfg = work / f"{tag}.toml"
+    cfg.write_text(cfg_text)
+    log = work / f"{tag}.log"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "dse_stream.cli",
+            "run",
+            "--quiet",
+            "--config",
+            str(cfg),
+            "--pmu",
+            f"127.0.0.1:{port}",
+            "--duration",
+            str(seconds),
+        ],
+        stdout=log.open("wb"),
+        stderr=subprocess.STDOUT,
+        cwd=ROOT,
+        timeout=seconds + 120,
+    )
+    text = log.read_text(errors="replace")
+    for line in reversed(text.splitlines()):
+        if "dse_stream.daemon: final " in line:
+            return json.loads(line.split("dse_stream.daemon: final ", 1)[1])
+    raise SystemExit(f"daemon {tag} exited {proc.returncode} without a report:\n{text[-2000:]}")
+
+
+def pipeline_alone(frames: int) -> dict:
+    """The peer: the same configuration's pipeline on synthetic steady-state frames, no I/O."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    import tomllib
+
+    from daemon_support import steady_frame, wscc_config
+
+    from dse_stream.estimation.registry import warm_up
+    from dse_stream.service.config import parse_config
+    from dse_stream.service.pipeline import Pipeline
+
+    warm_up()
+    cfg = parse_config(tomllib.loads(config_toml([("gen2", 2)])))
+    pipe = Pipeline(cfg)
+    pipe.bind(wscc_config())
+    stream = [steady_frame(n) for n in range(frames)]
+    times = []
+    for f in stream:
+        t0 = time.perf_counter_ns()
+        pipe.process(f)
+        times.append(time.perf_counter_ns() - t0)
+    a = np.array(times[10:]) / 1e6
+    return {"median_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max())}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=60.0, help="length of the one-generator run (s)")
+    ap.add_argument("--scale", default="3,6,12,24,48", help="generator counts for the scale runs ('' = skip)")
+    ap.add_argument("--scale-seconds", type=float, default=15.0, help="length of each scale run (s)")
+    ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    args = ap.parse_args(argv)
+    levels = [int(x) for x in args.scale.split(",") if x.strip()]
+    total = args.seconds + len(levels) * (args.scale_seconds + 15) + 60
+    out: dict = {
+        "machine": {
+            "python": platform.python_version(),
+            "cpus": os.cpu_count(),
+            "load_avg_start": os.getloadavg(),
+        },
+        "deadline_s": DEADLINE,
+    }
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        emu, port = start_emulator(work / "emulator.log", total)
+        try:
+            print(f"one generator, all filters ({', '.join(ALL_FILTERS)}), {args.seconds:.0f} s over TCP ...")
+            one = run_daemon(port, config_toml([("gen2", 2)]), args.seconds, work, "one")
+            alone = pipeline_alone(int(min(args.seconds, 60) * 60))
+            keys = (
+                "processing_median_ms",
+                "processing_p99_ms",
+                "processing_max_ms",
+                "age_median_ms",
+                "age_p99_ms",
+                "age_max_ms",
+            )
+            out["one_generator"] = {k: one[k] for k in keys}
+            out["one_generator"].update(
+                frames=one["processed"],
+                skipped=one["skipped"],
+                deadline_misses=one["deadline_misses"],
+                miss_ratio=one["deadline_misses"] / max(one["processed"], 1),
+            )
+            out["pipeline_alone"] = alone
+            o = out["one_generator"]
+            print(
+                f"  daemon:   processing median {o['processing_median_ms']:.3f} ms  p99 "
+                f"{o['processing_p99_ms']:.3f} ms  max {o['processing_max_ms']:.3f} ms  "
+                f"over {o['frames']} frames"
+            )
+            print(
+                f"  data age: median {o['age_median_ms']:.3f} ms  p99 {o['age_p99_ms']:.3f} ms  max "
+                f"{o['age_max_ms']:.3f} ms"
+            )
+            print(f"  deadline misses {o['deadline_misses']} ({o['miss_ratio']:.2%}), skipped {o['skipped']}")
+            print(
+                f"  peer, pipeline alone (no I/O): median {alone['median_ms']:.3f} ms  "
+                f"p99 {alone['p99_ms']:.3f} ms"
+                f"  -> daemon/pipeline median ratio {o['processing_median_ms'] / alone['median_ms']:.2f}"
+            )
+            print(f"  goal p99 <= 1 ms: {'met' if o['processing_p99_ms'] <= 1.0 else 'NOT met'}")
+            scale = []
+            for g in levels:
+                gens = [(f"g{k}_{i}", k) for i in range(max(1, g // 3)) for k in (1, 2, 3)][:g]
+                r = run_daemon(port, config_toml(gens), args.scale_seconds, work, f"scale{g}")
+                row = {
+                    "generators": len(gens),
+                    "frames": r["processed"],
+                    "skipped": r["skipped"],
+                    "median_ms": r["processing_median_ms"],
+                    "p99_ms": r["processing_p99_ms"],
+                    "max_ms": r["processing_max_ms"],
+                    "misses": r["deadline_misses"],
+                }
+                scale.append(row)
+                print(
+                    f"  {row['generators']:3d} generators: median {row['median_ms']:.2f} ms  p99 "
+                    f"{row['p99_ms']:.2f} ms  misses {row['misses']}/{row['frames']}  "
+                    f"skipped {row['skipped']}"
+                )
+            within = [r["generators"] for r in scale if r["p99_ms"] <= DEADLINE * 1e3]
+            out["scale"] = scale
+            out["max_generators_within_deadline"] = max(within) if within else 0
+            if scale:
+                print(
+                    f"largest G with p99 within {DEADLINE * 1e3:.3f} ms: "
+                    f"{out['max_generators_within_deadline']}"
+                )
+        finally:
+            emu.terminate()
+            emu.wait(10)
+    out["machine"]["load_avg_end"] = os.getloadavg()
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
