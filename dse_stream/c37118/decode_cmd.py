@@ -309,8 +309,9 @@ class CaptureDecoder:
                     config = decoder.configs.get(item.idcode)
                 yield chunk, offset, item, config
         for flow, decoder in self.decoders.items():
-            for item in decoder.finish():
-                yield Chunk(flow, b"", 0, 0.0), item.offset or 0, item, None
+            for offset, item in decoder.finish_with_offsets():
+                config = decoder.configs.get(item.idcode) if isinstance(item, DataFrame) else None
+                yield Chunk(flow, b"", 0, 0.0), offset, item, config
 
     def _share(self, cfg: ConfigFrame, origin: StreamDecoder) -> None:
         if cfg.kind == 1:
