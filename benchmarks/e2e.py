@@ -5,9 +5,10 @@
 1. One generator (gen 2, the paper's machine) with all filters (UKF, EnKF with 100 members, Gaussian-sum
    UKF, Huber UKF), the paper's noise, 60 frames/s over TCP for ``--seconds``: median, p99 and max of the
    processing time (bytes read off the socket -> estimates published), data age (estimates published - PMU
-   timestamp), deadline misses (> 1/60 s). Peer in the same run: the same frames through the pipeline alone
-   (no sockets, no metrics) in-process, so the ratio says what the I/O and bookkeeping cost. Goal (issue
-   5): p99 <= 1 ms.
+   timestamp), deadline misses (> 1/60 s). Peers in the same run: the same configuration's pipeline alone
+   (no sockets, no metrics) in-process on synthetic frames, back to back and paced at 60 frames/s; the
+   paced one shows what idling between frames (cold caches, clock scaling) costs by itself, the ratio to it
+   what the I/O and bookkeeping cost. Goal (issue 5): p99 <= 1 ms.
 2. Scale: one daemon estimating G generators (G/3 copies of each of the stream's GEN1..GEN3 blocks, each
    copy with its own filters and noise seed) for ``--scale-seconds`` at each G; the largest G whose p99 stays
    within the deadline is reported. One emulated PMU stream feeds them: the daemon reads one stream.
@@ -113,7 +114,8 @@ def run_daemon(port: int, cfg_text: str, seconds: float, work: Path, tag: str) -
 
 
 def pipeline_alone(frames: int) -> dict:
-    """The peer: the same configuration's pipeline on synthetic steady-state frames, no I/O."""
+    """The peers: the same configuration's pipeline on synthetic steady-state frames, in-process, no I/O;
+    once back to back (hot caches) and once paced at 60 frames/s like the stream (idle between frames)."""
     sys.path.insert(0, str(ROOT / "tests"))
     import tomllib
 
@@ -125,16 +127,25 @@ def pipeline_alone(frames: int) -> dict:
 
     warm_up()
     cfg = parse_config(tomllib.loads(config_toml([("gen2", 2)])))
-    pipe = Pipeline(cfg)
-    pipe.bind(wscc_config())
-    stream = [steady_frame(n) for n in range(frames)]
-    times = []
-    for f in stream:
-        t0 = time.perf_counter_ns()
-        pipe.process(f)
-        times.append(time.perf_counter_ns() - t0)
-    a = np.array(times[10:]) / 1e6
-    return {"median_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max())}
+    out = {}
+    for label, pace in (("back_to_back", 0.0), ("paced_60fps", DEADLINE)):
+        pipe = Pipeline(cfg)
+        pipe.bind(wscc_config())
+        stream = [steady_frame(n) for n in range(frames)]
+        times = []
+        for f in stream:
+            if pace:
+                time.sleep(pace)
+            t0 = time.perf_counter_ns()
+            pipe.process(f)
+            times.append(time.perf_counter_ns() - t0)
+        a = np.array(times[10:]) / 1e6
+        out[label] = {
+            "median_ms": float(np.median(a)),
+            "p99_ms": float(np.percentile(a, 99)),
+            "max_ms": float(a.max()),
+        }
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -160,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             print(f"one generator, all filters ({', '.join(ALL_FILTERS)}), {args.seconds:.0f} s over TCP ...")
             one = run_daemon(port, config_toml([("gen2", 2)]), args.seconds, work, "one")
-            alone = pipeline_alone(int(min(args.seconds, 60) * 60))
+            alone = pipeline_alone(int(min(args.seconds, 20) * 60))
             keys = (
                 "processing_median_ms",
                 "processing_p99_ms",
@@ -188,11 +199,12 @@ def main(argv: list[str] | None = None) -> int:
                 f"{o['age_max_ms']:.3f} ms"
             )
             print(f"  deadline misses {o['deadline_misses']} ({o['miss_ratio']:.2%}), skipped {o['skipped']}")
-            print(
-                f"  peer, pipeline alone (no I/O): median {alone['median_ms']:.3f} ms  "
-                f"p99 {alone['p99_ms']:.3f} ms"
-                f"  -> daemon/pipeline median ratio {o['processing_median_ms'] / alone['median_ms']:.2f}"
-            )
+            for label, peer in alone.items():
+                print(
+                    f"  peer, pipeline alone ({label.replace('_', ' ')}, no I/O): median "
+                    f"{peer['median_ms']:.3f} ms  p99 {peer['p99_ms']:.3f} ms  -> daemon/peer median ratio "
+                    f"{o['processing_median_ms'] / peer['median_ms']:.2f}"
+                )
             print(f"  goal p99 <= 1 ms: {'met' if o['processing_p99_ms'] <= 1.0 else 'NOT met'}")
             scale = []
             for g in levels:

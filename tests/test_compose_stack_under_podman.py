@@ -58,8 +58,13 @@ REQUIRED_TOOLS = {
 }
 
 
-def run(argv: list[str], log: Path, env: dict[str, str], timeout: float, what: str) -> str:
-    """Runs ``argv`` with its output appended to ``log``; fails naming ``what`` and the output's tail."""
+def run(argv: list[str], log: Path, env: dict[str, str], timeout: float, what: str,
+        machine: bool = False) -> str:
+    """Runs ``argv`` with its output appended to ``log``; fails naming ``what`` and the output's tail.
+
+    ``machine``: a failure says this machine cannot do the step (no mirror, no container runtime...) rather
+    than that the project is broken: skip outside CI, fail in CI."""
+    report = unavailable if machine else (lambda msg: pytest.fail(msg, pytrace=False))
     with log.open("ab") as fh:
         fh.write(f"\n$ {' '.join(argv)}\n".encode())
         fh.flush()
@@ -67,9 +72,9 @@ def run(argv: list[str], log: Path, env: dict[str, str], timeout: float, what: s
             proc = subprocess.run(argv, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                   env=env, timeout=timeout)
         except subprocess.TimeoutExpired:
-            pytest.fail(f"{what}: no result within {timeout:.0f} s:\n{tail(log, 40)}", pytrace=False)
+            report(f"{what}: no result within {timeout:.0f} s:\n{tail(log, 40)}")
     if proc.returncode != 0:
-        pytest.fail(f"{what} failed (exit {proc.returncode}):\n{tail(log, 40)}", pytrace=False)
+        report(f"{what} failed (exit {proc.returncode}):\n{tail(log, 40)}")
     return log.read_text(errors="replace")
 
 
@@ -119,9 +124,10 @@ def ensure_base_image(env: dict[str, str], work: Path, log: Path) -> str:
     tarball = work / "base-rootfs.tar"
     t0 = time.monotonic()
     run(["mmdebstrap", "--variant=apt", f"--include={','.join(BASE_PACKAGES)}", *host_apt_options(),
-         codename, str(tarball), str(sources)], log, env, 900, "mmdebstrap of the Debian base rootfs")
+         codename, str(tarball), str(sources)], log, env, 900, "mmdebstrap of the Debian base rootfs",
+        machine=True)
     run(["podman", "import", "--change", 'CMD ["/bin/bash"]', str(tarball), tag], log, env, 300,
-        "podman import of the base rootfs")
+        "podman import of the base rootfs", machine=True)
     tarball.unlink()
     with log.open("a") as fh:
         fh.write(f"\nbase image {tag} built in {time.monotonic() - t0:.0f} s\n")
@@ -133,8 +139,7 @@ def image_python(tag: str, env: dict[str, str]) -> str:
                            "import sys; print('%d.%d' % sys.version_info[:2])"],
                           env=env, capture_output=True, text=True, timeout=120)
     if proc.returncode != 0:
-        pytest.fail(f"podman cannot run a container from {tag} (runtime runc): {proc.stderr.strip()}",
-                    pytrace=False)
+        unavailable(f"podman cannot run a container from {tag} (runtime runc): {proc.stderr.strip()}")
     return proc.stdout.strip()
 
 
@@ -151,7 +156,8 @@ def build_context(dest: Path, log: Path, env: dict[str, str]) -> None:
     build_requires = project["build-system"]["requires"]
     run([sys.executable, "-m", "pip", "download", "--disable-pip-version-check", "-q", "-d",
          str(dest / "wheelhouse"), *project["project"]["dependencies"], *build_requires, "wheel"],
-        log, env, 600, "pip download of the wheelhouse on the host")
+        log, env, 600, "pip download of the wheelhouse on the host (is the package registry reachable?)",
+        machine=True)
 
 
 def unix_ping(sock: Path) -> bool | None:
@@ -161,6 +167,16 @@ def unix_ping(sock: Path) -> bool | None:
         s.sendall(b"GET /_ping HTTP/1.0\r\nHost: d\r\n\r\n")
         reply = s.recv(4096)
     return True if b" 200 " in reply.split(b"\r\n", 1)[0] else None
+
+
+def service_ready(sock: Path, service: subprocess.Popen, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and service.poll() is None:
+        with contextlib.suppress(OSError):
+            if unix_ping(sock):
+                return True
+        time.sleep(0.5)
+    return False
 
 
 def metrics(port: int) -> dict[str, list]:
@@ -235,9 +251,8 @@ def test_compose_stack_comes_up_and_frames_flow_from_the_emulator_container(tmp_
     compose = ["docker-compose", "-f", str(ctx / "docker-compose.yml")]
     started = False
     try:
-        wait_until("podman system service to answer on its socket", lambda: unix_ping(sock), timeout=60,
-                   alive=lambda: None if service.poll() is None else
-                   f"podman system service exited {service.returncode}:\n{tail(service_log)}")
+        if service_ready(sock, service, timeout=60) is not True:
+            unavailable(f"podman system service did not answer on {sock} within 60 s:\n{tail(service_log)}")
         t0 = time.monotonic()
         run([*compose, "build", "emulator"], log, cenv, 900, "docker-compose build (the project image)")
         timings["image build"] = time.monotonic() - t0

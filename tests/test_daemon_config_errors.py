@@ -208,3 +208,20 @@ def test_every_run_option_has_help_text():
         # each option is followed by its own help sentence, not left bare
         after = proc.stdout.split(flag, 1)[1].split("\n  --", 1)[0]
         assert len(after.split()) >= 5, (flag, after)
+
+
+def test_a_noise_file_is_read_relative_to_the_config_file_and_used(tmp_path):
+    (tmp_path / "noise.toml").write_text(
+        'loss_probability = 0.02\n[Pt]\ntype = "mixture"\nweights = [0.5, 0.5]\nmeans = [-0.01, 0.01]\n'
+        "variances = [1e-5, 1e-5]\n"
+    )
+    cfg_file = tmp_path / "daemon.toml"
+    cfg_file.write_text('[noise]\nmodel = "noise.toml"\nseed = 9\n')
+    cfg = load_config(cfg_file)
+    assert cfg.noise.kind == "file" and cfg.noise.path == str(tmp_path / "noise.toml")
+    from dse_stream.service.pipeline import build_noise
+
+    model = build_noise(cfg.noise)
+    assert model.loss_probability == 0.02
+    assert model.covariance[1, 1] == 0.0  # no Qt table: no noise on Q
+    assert abs(model.covariance[0, 0] - (1e-5 + 1e-4)) < 1e-12  # mixture variance incl. the means' spread

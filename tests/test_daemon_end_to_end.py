@@ -112,7 +112,7 @@ def runs(tmp_path_factory):
             dproc = spawn(daemon_argv(*args), dlog)
             procs.append(dproc)
             daemons[tr] = (d, dproc, dlog)
-        for tr, (_d, dproc, dlog) in daemons.items():
+        for tr, (d, dproc, dlog) in daemons.items():
             mport = int(wait_for_line(dlog, r"metrics on http://127\.0\.0\.1:(\d+)/metrics", dproc).group(1))
             results[tr] = {"dir": d, "metrics_port": mport}
         deadline = time.monotonic() + 100
@@ -166,7 +166,10 @@ def test_every_frame_sent_is_received_or_counted_missing(runs, transport):
         assert r["missing"] == 0
     else:
         assert r["missing"] <= 0.02 * received_in_window  # loopback UDP: at most a stray datagram
-    assert r["reconnects"] == 0 and r["rejected"] == {}
+    assert r["reconnects"] == 0
+    # spontaneous UDP data can arrive before the configuration: counted as missing_config, nothing else
+    allowed = set() if transport == "tcp" else {"missing_config"}
+    assert set(r["rejected"]) <= allowed, r["rejected"]
 
 
 @pytest.mark.parametrize("transport", TRANSPORTS)

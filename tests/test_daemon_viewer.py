@@ -40,7 +40,8 @@ def test_web_viewer_is_served_on_loopback_only_and_stops_with_the_daemon(tmp_pat
         procs.append(emu)
         port = int(wait_for_line(tmp_path / "emu.log", r"on 127\.0\.0\.1:(\d+)", emu).group(1))
         dlog = tmp_path / "daemon.log"
-        daemon = spawn(daemon_argv("--config", str(cfg), "--pmu", f"127.0.0.1:{port}", "--duration", "90"), dlog)
+        argv = daemon_argv("--config", str(cfg), "--pmu", f"127.0.0.1:{port}", "--duration", "90")
+        daemon = spawn(argv, dlog)
         procs.append(daemon)
         wait_for_line(dlog, r"rerun web viewer on http://127\.0\.0\.1:", daemon, timeout=60)
         wait_for_line(dlog, r"bound 3 generator", daemon, timeout=60)

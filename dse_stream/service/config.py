@@ -353,8 +353,17 @@ def _parse_timing(c: _Checker, data: Mapping[str, Any]) -> TimingSpec:
 
 
 def _parse_outputs(c: _Checker, data: Mapping[str, Any], base_dir: Path) -> OutputSpec:
-    allowed = ("metrics", "rrd", "viewer", "viewer_port", "viewer_grpc_port", "grpc", "out", "queue_size",
-               "summary")
+    allowed = (
+        "metrics",
+        "rrd",
+        "viewer",
+        "viewer_port",
+        "viewer_grpc_port",
+        "grpc",
+        "out",
+        "queue_size",
+        "summary",
+    )
     t = c.table(data, "outputs", "outputs", allowed)
     d = OutputSpec()
     metrics = c.get(t, "metrics", "outputs", str, d.metrics)
@@ -376,8 +385,9 @@ def _parse_outputs(c: _Checker, data: Mapping[str, Any], base_dir: Path) -> Outp
         rrd=rel(rrd),
         viewer=c.get(t, "viewer", "outputs", bool, d.viewer),
         viewer_port=c.get(t, "viewer_port", "outputs", int, d.viewer_port, _port, "must be 0..65535"),
-        viewer_grpc_port=c.get(t, "viewer_grpc_port", "outputs", int, d.viewer_grpc_port, _port,
-                               "must be 0..65535"),
+        viewer_grpc_port=c.get(
+            t, "viewer_grpc_port", "outputs", int, d.viewer_grpc_port, _port, "must be 0..65535"
+        ),
         grpc=c.get(t, "grpc", "outputs", str, d.grpc),
         out=rel(out),
         queue_size=c.get(t, "queue_size", "outputs", int, d.queue_size, lambda v: v >= 1, "must be >= 1"),

@@ -19,6 +19,7 @@ import json
 import logging
 import math
 import signal
+import sys
 import time
 from array import array
 from collections import deque
@@ -34,6 +35,8 @@ from dse_stream.service.sinks import EstimateFile, SinkWorker
 from dse_stream.service.summary import Summary
 
 log = logging.getLogger("dse_stream.daemon")
+
+SWITCH_INTERVAL_S = 0.0005
 
 
 @dataclass
@@ -179,11 +182,10 @@ class Daemon:
             or "none",
         )
         self.deadline_s = self.config.timing.deadline_s or binding.period_s
-        if not math.isclose(self.deadline_s, self.metrics.deadline_s):
+        if not any(math.isclose(self.deadline_s, edge) for edge in self.metrics.buckets):
             log.warning(
-                "deadline %.4f s (frame period) differs from the histogram edge %.4f s",
+                "deadline %.6f s is no histogram bucket edge (set timing.deadline_ms to have one)",
                 self.deadline_s,
-                self.metrics.deadline_s,
             )
         self.metrics.deadline.set(self.deadline_s)
         self.metrics.generators_bound.set(len(gens))
@@ -300,6 +302,9 @@ class Daemon:
         from dse_stream.estimation.registry import warm_up
 
         self._loop = asyncio.get_running_loop()
+        # The sink and metrics threads hold the GIL in turns with the event loop; a short switch interval
+        # bounds how long a frame can wait for it (Python's default is 5 ms, a third of the deadline).
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
         took = warm_up()
         log.info("filters ready (%.2f s to compile or load their kernels)", took)
         self._open_outputs()

@@ -54,7 +54,6 @@ _BASE_BUCKETS = (
     0.018,
     0.02,
     0.025,
-    0.0333,
     0.05,
     0.1,
     0.25,
@@ -62,11 +61,14 @@ _BASE_BUCKETS = (
     1.0,
     2.5,
 )
+# Exact frame periods of the common reporting rates, so the deadline at 60, 50, 30 or 25 frames/s is an edge:
+# 1/60 = 0.016666666666666666, 1/50 = 0.02, 1/30 = 0.03333333333333333, 1/25 = 0.04.
+FRAME_PERIODS = (1.0 / 60.0, 1.0 / 50.0, 1.0 / 30.0, 1.0 / 25.0)
 
 
 def buckets_for(deadline_s: float) -> tuple[float, ...]:
     """The histogram edges with one edge exactly at ``deadline_s`` (and +Inf last)."""
-    edges = sorted({*_BASE_BUCKETS, float(deadline_s)})
+    edges = sorted({*_BASE_BUCKETS, *FRAME_PERIODS, float(deadline_s)})
     return (*edges, math.inf)
 
 
@@ -78,7 +80,7 @@ class Metrics:
         self.registry = CollectorRegistry(auto_describe=True)
         self.deadline_s = deadline_s
         r = self.registry
-        b = buckets_for(deadline_s)
+        b = self.buckets = buckets_for(deadline_s)
         self.frames_received = Counter(
             "dse_frames_received", "Frames read off the link: decoded plus rejected", registry=r
         )

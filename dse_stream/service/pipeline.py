@@ -493,9 +493,9 @@ class Pipeline:
 
         x0 = x_of(0.0, 0.0)
         model = self._noise_model
-        R = np.diag(np.diag(model.covariance)) if model is not None else PAPER_R
-        if not np.isfinite(R).all() or (np.diag(R) <= 0).any():  # e.g. Cauchy: no variance
-            R = PAPER_R
+        var = np.diag(model.covariance) if model is not None else np.diag(PAPER_R)
+        # A channel without noise, or without a variance (Cauchy), still needs an R: the paper's.
+        R = np.diag(np.where(np.isfinite(var) & (var > 0), var, np.diag(PAPER_R)))
         # The init average of n frames has 1/n of one frame's noise.
         P0, Q = default_covariances(machine, self.period_s, R / len(ms), x_of)
         last = ms[-1]

@@ -13,8 +13,11 @@ the processing time. Records are batched in the worker and sent with ``send_colu
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -87,7 +90,9 @@ class RerunSink:
     Both may be given.
     """
 
-    def __init__(self, rrd: str = "", grpc: str = "", application_id: str = "dse-stream") -> None:
+    def __init__(
+        self, rrd: str = "", grpc: str = "", application_id: str = "dse-stream", flush_s: float = 0.5
+    ) -> None:
         import rerun as rr
 
         self.rr = rr
@@ -100,19 +105,22 @@ class RerunSink:
         self.rec.set_sinks(*sinks)
         self.deadline_s = 1.0 / 60.0
         self.samples: dict[str, int] = defaultdict(int)
+        self.flush_s = flush_s
+        self._pending: dict[str, tuple[list[float], list[float]]] = defaultdict(lambda: ([], []))
+        self._last_flush = time.monotonic()
 
     def write(self, batch: list[Any]) -> None:
-        series: dict[str, tuple[list[float], list[float]]] = defaultdict(lambda: ([], []))
+        """Adds the records to the pending columns; sends them every ``flush_s`` seconds (few, large
+        chunks instead of one tiny chunk per frame and series)."""
 
         def add(path: str, t: float, v: float) -> None:
-            ts, vs = series[path]
+            ts, vs = self._pending[path]
             ts.append(t)
             vs.append(v)
 
         for item in batch:
             if isinstance(item, ViewerLayout):
-                self._flush(series)
-                series.clear()
+                self._flush()
                 self.deadline_s = item.deadline_s
                 self.rec.send_blueprint(blueprint(item.generators, item.filters))
                 continue
@@ -135,10 +143,13 @@ class RerunSink:
                         add(f"{g}/state/{s}/{e.filter}", t, float(e.mean[k]))
                         if e.sq_err is not None and not np.isnan(e.sq_err[k]):
                             add(f"{g}/sq_err/{s}/{e.filter}", t, float(e.sq_err[k]))
-        self._flush(series)
+        if time.monotonic() - self._last_flush >= self.flush_s:
+            self._flush()
 
-    def _flush(self, series: dict[str, tuple[list[float], list[float]]]) -> None:
+    def _flush(self) -> None:
         rr = self.rr
+        series, self._pending = self._pending, defaultdict(lambda: ([], []))
+        self._last_flush = time.monotonic()
         for path, (ts, vs) in series.items():
             self.rec.send_columns(
                 path,
@@ -148,6 +159,7 @@ class RerunSink:
             self.samples[path] += len(ts)
 
     def close(self) -> None:
+        self._flush()
         self.rec.flush()
         self.rec.disconnect()
 
@@ -155,28 +167,22 @@ class RerunSink:
 class WebViewer:
     """The Rerun web viewer and its gRPC server, served on ``host`` (loopback by default).
 
-    Runs the ``rerun`` command of this environment as a child process, because the SDK's own web server
-    binds every interface; ``rerun --serve-web --bind`` binds only the given address.
+    Runs the ``rerun`` viewer binary of this environment as a child process in its own process group,
+    because the SDK's own web server binds every interface; ``rerun --serve-web --bind`` binds only the
+    given address. ``close`` ends that group (the ``rerun`` script in ``bin/`` is a wrapper that starts the
+    binary as its own child).
     """
 
     def __init__(self, host: str = "127.0.0.1", web_port: int = 9090, grpc_port: int = 9876) -> None:
-        exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
         self.grpc_url = f"rerun+http://{host}:{grpc_port}/proxy"
         self.web_url = f"http://{host}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{host}%3A{grpc_port}%2Fproxy"
+        argv = ["--serve-web", "--bind", host, "--web-viewer-port", str(web_port), "--port", str(grpc_port)]
         self.proc = subprocess.Popen(
-            [
-                exe,
-                "--serve-web",
-                "--bind",
-                host,
-                "--web-viewer-port",
-                str(web_port),
-                "--port",
-                str(grpc_port),
-            ],
+            [rerun_executable(), *argv],
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
+            start_new_session=True,
         )
 
     def wait_ready(self, timeout: float = 10.0) -> bool:
@@ -194,10 +200,25 @@ class WebViewer:
         return False
 
     def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
+        """SIGTERM to the viewer's process group, SIGKILL if it is still there after 5 s."""
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self.proc.pid, sig)
             try:
                 self.proc.wait(5)
+                return
             except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
+                continue
+
+
+def rerun_executable() -> str:
+    """The viewer binary shipped with rerun-sdk, else the ``rerun`` command on PATH or beside Python."""
+    try:
+        import rerun_cli
+
+        binary = Path(rerun_cli.__file__).with_name("rerun")
+        if binary.is_file():
+            return str(binary)
+    except ImportError:
+        pass
+    return shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
