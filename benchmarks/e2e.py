@@ -1,6 +1,7 @@
 """End to end: `pmu-emulator serve` and `dse-stream run` on loopback, per-frame processing time and data age.
 
-    python benchmarks/e2e.py [--seconds 60] [--scale 3,6,12,24,48] [--scale-seconds 15] [--json FILE]
+    python benchmarks/e2e.py [--seconds 60] [--pmus 1,2,4,6] [--scale 12,18,24] [--scale-seconds 15]
+                             [--json FILE]
 
 1. One generator (gen 2, the paper's machine) with all filters (UKF, EnKF with 100 members, Gaussian-sum
    UKF, Huber UKF), the paper's noise, 60 frames/s over TCP for ``--seconds``: median, p99 and max of the
@@ -9,9 +10,13 @@
    (no sockets, no metrics) in-process on synthetic frames, back to back and paced at 60 frames/s; the
    paced one shows what idling between frames (cold caches, clock scaling) costs by itself, the ratio to it
    what the I/O and bookkeeping cost. Goal (issue 5): p99 <= 1 ms.
-2. Scale: one daemon estimating G generators (G/3 copies of each of the stream's GEN1..GEN3 blocks, each
-   copy with its own filters and noise seed) for ``--scale-seconds`` at each G; the largest G whose p99 stays
-   within the deadline is reported. One emulated PMU stream feeds them: the daemon reads one stream.
+2. Scale over several emulated PMUs (``--pmus``): N emulators (3 generators each) and one daemon reading
+   all N streams (``--pmu`` repeated), all filters on every generator, for ``--scale-seconds`` at each N;
+   the largest number of generators whose p99 stays within the deadline is reported. The emulators run on
+   the same two cores as the daemon.
+3. Scale on one stream (``--scale``, optional): G generators bound to copies of the one stream's blocks
+   (each copy with its own filters and noise seed), which shows the daemon's own limit without the extra
+   emulators competing for the CPU.
 
 Figures are from this machine, which is shared: the p99 moves with whatever else runs.
 """
@@ -68,11 +73,12 @@ def start_emulator(log: Path, seconds: float) -> tuple[subprocess.Popen, int]:
     raise SystemExit(f"the emulator did not start:\n{log.read_text(errors='replace')[-2000:]}")
 
 
-def config_toml(generators: list[tuple[str, int]], filters=ALL_FILTERS) -> str:
+def config_toml(generators: list[tuple[str, int]] | None, filters=ALL_FILTERS) -> str:
+    """A daemon configuration: these generators (name, WSCC machine k) or, for None, every GENk block."""
     lines = ["[noise]", 'model = "paper"', "seed = 1", "[outputs]", "summary = false"]
     for f in filters:
         lines += [f"[filters.{f}]", f'kind = "{f}"']
-    for name, k in generators:
+    for name, k in generators or ():
         lines += [
             "[[generator]]",
             f'name = "{name}"',
@@ -83,7 +89,7 @@ def config_toml(generators: list[tuple[str, int]], filters=ALL_FILTERS) -> str:
     return "\n".join(lines) + "\n"
 
 
-def run_daemon(port: int, cfg_text: str, seconds: float, work: Path, tag: str) -> dict:
+def run_daemon(ports: list[int], cfg_text: str, seconds: float, work: Path, tag: str) -> dict:
     cfg = work / f"{tag}.toml"
     cfg.write_text(cfg_text)
     log = work / f"{tag}.log"
@@ -96,8 +102,7 @@ def run_daemon(port: int, cfg_text: str, seconds: float, work: Path, tag: str) -
             "--quiet",
             "--config",
             str(cfg),
-            "--pmu",
-            f"127.0.0.1:{port}",
+            *(arg for port in ports for arg in ("--pmu", f"127.0.0.1:{port}")),
             "--duration",
             str(seconds),
         ],
@@ -151,12 +156,16 @@ def pipeline_alone(frames: int) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=60.0, help="length of the one-generator run (s)")
-    ap.add_argument("--scale", default="3,6,12,24,48", help="generator counts for the scale runs ('' = skip)")
+    ap.add_argument(
+        "--pmus", default="1,2,4,6", help="emulated PMU counts for the multi-stream runs ('' = skip)"
+    )
+    ap.add_argument("--scale", default="", help="generator counts for one-stream scale runs ('' = skip)")
     ap.add_argument("--scale-seconds", type=float, default=15.0, help="length of each scale run (s)")
     ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     args = ap.parse_args(argv)
     levels = [int(x) for x in args.scale.split(",") if x.strip()]
-    total = args.seconds + len(levels) * (args.scale_seconds + 15) + 60
+    pmu_levels = [int(x) for x in args.pmus.split(",") if x.strip()]
+    total = args.seconds + (len(levels) + len(pmu_levels)) * (args.scale_seconds + 30) + 60
     out: dict = {
         "machine": {
             "python": platform.python_version(),
@@ -170,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
         emu, port = start_emulator(work / "emulator.log", total)
         try:
             print(f"one generator, all filters ({', '.join(ALL_FILTERS)}), {args.seconds:.0f} s over TCP ...")
-            one = run_daemon(port, config_toml([("gen2", 2)]), args.seconds, work, "one")
+            one = run_daemon([port], config_toml([("gen2", 2)]), args.seconds, work, "one")
             alone = pipeline_alone(int(min(args.seconds, 20) * 60))
             keys = (
                 "processing_median_ms",
@@ -206,10 +215,51 @@ def main(argv: list[str] | None = None) -> int:
                     f"{o['processing_median_ms'] / peer['median_ms']:.2f}"
                 )
             print(f"  goal p99 <= 1 ms: {'met' if o['processing_p99_ms'] <= 1.0 else 'NOT met'}")
+            streams = []
+            for n in pmu_levels:
+                extra = [
+                    start_emulator(work / f"emu{n}_{i}.log", args.scale_seconds + 60) for i in range(n - 1)
+                ]
+                try:
+                    r = run_daemon(
+                        [port, *(p for _, p in extra)],
+                        config_toml(None),
+                        args.scale_seconds,
+                        work,
+                        f"pmus{n}",
+                    )
+                finally:
+                    for proc, _ in extra:
+                        proc.terminate()
+                        proc.wait(10)
+                row = {
+                    "pmus": n,
+                    "generators": 3 * n,
+                    "frames": r["processed"],
+                    "skipped": r["skipped"],
+                    "median_ms": r["processing_median_ms"],
+                    "p99_ms": r["processing_p99_ms"],
+                    "max_ms": r["processing_max_ms"],
+                    "misses": r["deadline_misses"],
+                }
+                streams.append(row)
+                print(
+                    f"  {n} PMU stream(s), {row['generators']:3d} generators: "
+                    f"median {row['median_ms']:.2f} ms  p99 {row['p99_ms']:.2f} ms  "
+                    f"misses {row['misses']}/{row['frames']}  skipped {row['skipped']}"
+                )
+            ok = [r["generators"] for r in streams if r["p99_ms"] <= DEADLINE * 1e3]
+            out["several_pmus"] = streams
+            out["max_generators_within_deadline_several_pmus"] = max(ok) if ok else 0
+            if streams:
+                print(
+                    f"largest G over several PMUs with p99 within {DEADLINE * 1e3:.3f} ms: "
+                    f"{out['max_generators_within_deadline_several_pmus']}"
+                )
             scale = []
             for g in levels:
                 gens = [(f"g{k}_{i}", k) for i in range(max(1, g // 3)) for k in (1, 2, 3)][:g]
-                r = run_daemon(port, config_toml(gens), args.scale_seconds, work, f"scale{g}")
+                r = run_daemon([port], config_toml(gens), args.scale_seconds, work, f"scale{g}")
                 row = {
                     "generators": len(gens),
                     "frames": r["processed"],
@@ -227,11 +277,11 @@ def main(argv: list[str] | None = None) -> int:
                 )
             within = [r["generators"] for r in scale if r["p99_ms"] <= DEADLINE * 1e3]
             out["scale"] = scale
-            out["max_generators_within_deadline"] = max(within) if within else 0
+            out["max_generators_within_deadline_one_stream"] = max(within) if within else 0
             if scale:
                 print(
-                    f"largest G with p99 within {DEADLINE * 1e3:.3f} ms: "
-                    f"{out['max_generators_within_deadline']}"
+                    f"largest G on one stream with p99 within {DEADLINE * 1e3:.3f} ms: "
+                    f"{out['max_generators_within_deadline_one_stream']}"
                 )
         finally:
             emu.terminate()

@@ -225,3 +225,52 @@ def test_a_noise_file_is_read_relative_to_the_config_file_and_used(tmp_path):
     assert model.loss_probability == 0.02
     assert model.covariance[1, 1] == 0.0  # no Qt table: no noise on Q
     assert abs(model.covariance[0, 0] - (1e-5 + 1e-4)) < 1e-12  # mixture variance incl. the means' spread
+
+
+def test_a_metrics_port_in_use_is_a_clear_error_with_exit_2():
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "dse_stream.cli",
+                "run",
+                "--metrics",
+                f"127.0.0.1:{port}",
+                "--duration",
+                "5",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            cwd=ROOT,
+        )
+    assert proc.returncode == 2
+    assert f"cannot serve metrics on 127.0.0.1:{port}" in proc.stderr
+
+
+def test_several_streams_need_unique_names_and_generators_name_an_existing_one():
+    found = problems_of(
+        {
+            "pmu": [{"port": 4712}, {"name": "east", "port": 4714}, {"name": "east", "port": 4715}],
+            "generator": [{"name": "gen2", "source": "west"}],
+        }
+    )
+    assert "needs a name" in found["pmu[0].name"]
+    assert "duplicate stream name" in found["pmu[2].name"]
+    assert "no stream named 'west'" in found["generator[0].source"]
+    cfg = parse_config(
+        {
+            "pmu": [{"name": "west", "port": 4712}, {"name": "east", "port": 4714, "transport": "udp"}],
+            "generator": [{"name": "gen2", "source": "east"}, {"name": "gen3"}],
+        }
+    )
+    assert [p.name for p in cfg.pmus] == ["west", "east"] and cfg.pmus[1].transport == "udp"
+    east = bind(cfg, wscc_config(), "east")
+    west = bind(cfg, wscc_config(), "west")
+    assert [g.name for g in east.generators] == ["gen2"] and [g.name for g in west.generators] == ["gen3"]

@@ -345,3 +345,39 @@ def test_emulator_killed_and_restarted_mid_stream_daemon_reconnects_and_resumes(
     finally:
         for p in procs:
             stop_process(p)
+
+
+def test_two_pmu_streams_are_estimated_side_by_side_in_one_daemon():
+    async def script(send: Send, s: Stream) -> None:
+        await s.paced(send, 0, 180)
+
+    async def main() -> Daemon:
+        pmus = [FakePmu(script), FakePmu(script)]
+        ports = [await p.start() for p in pmus]
+        cfg = parse_config(
+            {
+                "pmu": [{"name": "a", "port": ports[0]}, {"name": "b", "port": ports[1]}],
+                "noise": {"model": "paper", "seed": 3},
+                "outputs": {"summary": False},
+            }
+        )
+        daemon = Daemon(replace(cfg, duration_s=60))
+        run = asyncio.create_task(daemon.run())
+        await asyncio.gather(*(p.done.wait() for p in pmus))
+        await asyncio.sleep(0.3)
+        daemon._stop.set()
+        assert await run == 0
+        for p in pmus:
+            await p.close()
+        return daemon
+
+    d = asyncio.run(main())
+    r = d.report()
+    assert r["streams"] == 2 and r["data_frames"] == 2 * 180 and r["missing"] == 0
+    # the first stream keeps the plain names, the second one's generators are prefixed with its name
+    assert set(r["mse"]) == {"gen1", "gen2", "gen3", "b_gen1", "b_gen2", "b_gen3"}
+    for gen in ("gen2", "b_gen2"):
+        assert np.all(np.array(r["mse"][gen]["ukf"]) < [1e-3, 1e-6, 1e-3, 1e-3])
+    # each stream has its own noise draws
+    assert r["mse"]["gen2"]["ukf"] != r["mse"]["b_gen2"]["ukf"]
+    assert metric_values(d)["dse_generators_bound"][()] == 6

@@ -57,7 +57,7 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class PmuEndpoint:
-    """Where the stream comes from."""
+    """Where a stream comes from. ``name`` tells several streams apart (empty for the only or first one)."""
 
     host: str = "127.0.0.1"
     port: int = 4712
@@ -66,6 +66,7 @@ class PmuEndpoint:
     udp_host: str = "127.0.0.1"
     udp_port: int = 4713
     config_kind: int = 2
+    name: str = ""
 
 
 @dataclass(frozen=True)
@@ -146,6 +147,7 @@ class GeneratorSpec:
     mva: float = SYSTEM_MVA
     filters: tuple[FilterSpec, ...] = ()
     paper_form: bool = False
+    source: str = ""  # the stream (PmuEndpoint.name) its block is in; empty: the first stream
 
     @property
     def v_base(self) -> float:
@@ -163,6 +165,7 @@ class ServiceConfig:
     """The whole checked configuration. ``generators`` is None for automatic selection at bind time."""
 
     pmu: PmuEndpoint = PmuEndpoint()
+    more_pmus: tuple[PmuEndpoint, ...] = ()  # further streams, each with its own name
     noise: NoiseSpec = NoiseSpec()
     timing: TimingSpec = TimingSpec()
     outputs: OutputSpec = OutputSpec()
@@ -170,6 +173,11 @@ class ServiceConfig:
     generators: tuple[GeneratorSpec, ...] | None = None
     duration_s: float | None = None
     source: str = ""
+
+    @property
+    def pmus(self) -> tuple[PmuEndpoint, ...]:
+        """Every stream the daemon reads: ``pmu`` first."""
+        return (self.pmu, *self.more_pmus)
 
 
 def default_filters(seed: int = 0) -> tuple[FilterSpec, ...]:
@@ -260,29 +268,59 @@ def _port(v: int) -> bool:
     return 0 <= v <= 65535
 
 
-def _parse_pmu(c: _Checker, data: Mapping[str, Any]) -> PmuEndpoint:
-    allowed = ("host", "port", "transport", "idcode", "udp_host", "udp_port", "config_kind")
-    t = c.table(data, "pmu", "pmu", allowed)
+def _parse_pmus(c: _Checker, data: Mapping[str, Any]) -> tuple[PmuEndpoint, ...]:
+    """``[pmu]`` (one stream) or ``[[pmu]]`` (several, each with a unique ``name``)."""
+    raw = data.get("pmu", {})
+    if not isinstance(raw, list):
+        return (_parse_pmu(c, data, "pmu"),)
+    if not raw:
+        c.fail("pmu", "an empty array: give at least one [[pmu]] table")
+        return (PmuEndpoint(),)
+    out = []
+    for i, t in enumerate(raw):
+        path = f"pmu[{i}]"
+        ep = _parse_pmu(c, {"pmu": t}, path)
+        name = t.get("name") if isinstance(t, Mapping) else None
+        if len(raw) > 1 and not (
+            isinstance(name, str) and re.fullmatch(r"[A-Za-z][A-Za-z0-9_-]{0,15}", name)
+        ):
+            c.fail(
+                f"{path}.name",
+                f"each of several streams needs a name (1-16 letters, digits, _ or -), got {name!r}",
+            )
+        elif isinstance(name, str):
+            ep = replace(ep, name=name)
+        out.append(ep)
+    names = [ep.name for ep in out]
+    for i, n in enumerate(names):
+        if n and names.index(n) != i:
+            c.fail(f"pmu[{i}].name", f"duplicate stream name {n!r}")
+    return tuple(out)
+
+
+def _parse_pmu(c: _Checker, data: Mapping[str, Any], where: str = "pmu") -> PmuEndpoint:
+    allowed = ("host", "port", "transport", "idcode", "udp_host", "udp_port", "config_kind", "name")
+    t = c.table(data, "pmu", where, allowed)
     d = PmuEndpoint()
     return PmuEndpoint(
-        host=c.get(t, "host", "pmu", str, d.host, lambda v: bool(v.strip()), "must not be empty"),
-        port=c.get(t, "port", "pmu", int, d.port, _port, "must be 0..65535"),
+        host=c.get(t, "host", where, str, d.host, lambda v: bool(v.strip()), "must not be empty"),
+        port=c.get(t, "port", where, int, d.port, _port, "must be 0..65535"),
         transport=c.get(
             t,
             "transport",
-            "pmu",
+            where,
             str,
             d.transport,
             lambda v: v in TRANSPORTS,
             f"must be one of {', '.join(TRANSPORTS)}",
         ),
-        idcode=c.get(t, "idcode", "pmu", int, d.idcode, lambda v: 1 <= v <= 65534, "must be 1..65534"),
-        udp_host=c.get(t, "udp_host", "pmu", str, d.udp_host),
-        udp_port=c.get(t, "udp_port", "pmu", int, d.udp_port, _port, "must be 0..65535"),
+        idcode=c.get(t, "idcode", where, int, d.idcode, lambda v: 1 <= v <= 65534, "must be 1..65534"),
+        udp_host=c.get(t, "udp_host", where, str, d.udp_host),
+        udp_port=c.get(t, "udp_port", where, int, d.udp_port, _port, "must be 0..65535"),
         config_kind=c.get(
             t,
             "config_kind",
-            "pmu",
+            where,
             int,
             d.config_kind,
             lambda v: v in (2, 3),
@@ -552,6 +590,7 @@ def _parse_generator(c: _Checker, t: Any, i: int, filters: tuple[FilterSpec, ...
         "mva",
         "filters",
         "paper_form",
+        "source",
     )
     for extra in sorted(set(t) - set(allowed)):
         c.fail(f"{path}.{extra}", f"unknown key (allowed: {', '.join(allowed)})")
@@ -645,6 +684,7 @@ def _parse_generator(c: _Checker, t: Any, i: int, filters: tuple[FilterSpec, ...
         mva=c.get(t, "mva", path, float, SYSTEM_MVA, _positive, "must be > 0"),
         filters=gen_filters,
         paper_form=c.get(t, "paper_form", path, bool, False),
+        source=c.get(t, "source", path, str, ""),
     )
 
 
@@ -658,7 +698,7 @@ def parse_config(data: Mapping[str, Any], source: str = "", base_dir: Path | Non
     top = ("pmu", "noise", "timing", "outputs", "filters", "generator", "duration_s")
     for extra in sorted(set(data) - set(top)):
         c.fail(extra, f"unknown key (allowed: {', '.join(top)})")
-    pmu = _parse_pmu(c, data)
+    pmus = _parse_pmus(c, data)
     noise = _parse_noise(c, data, base)
     timing = _parse_timing(c, data)
     outputs = _parse_outputs(c, data, base)
@@ -677,12 +717,16 @@ def parse_config(data: Mapping[str, Any], source: str = "", base_dir: Path | Non
                 if g.name in seen:
                     c.fail(f"generator[{i}].name", f"duplicate generator name {g.name!r}")
                 seen.add(g.name)
+                names = [ep.name for ep in pmus]
+                if g.source and g.source not in names:
+                    c.fail(f"generator[{i}].source", f"no stream named {g.source!r} (streams: {names})")
     if not c.problems:
         c.problems += check_noise(noise)
     if c.problems:
         raise ConfigError(c.problems, source)
     return ServiceConfig(
-        pmu=pmu,
+        pmu=pmus[0],
+        more_pmus=pmus[1:],
         noise=noise,
         timing=timing,
         outputs=outputs,
@@ -769,7 +813,9 @@ def _find(names: list[str], wanted: str) -> int | None:
     return None
 
 
-def auto_generators(cfg_frame: Any, filters: tuple[FilterSpec, ...]) -> tuple[GeneratorSpec, ...]:
+def auto_generators(
+    cfg_frame: Any, filters: tuple[FilterSpec, ...], prefix: str = ""
+) -> tuple[GeneratorSpec, ...]:
     """Every PMU block whose station is GEN1..GEN3 (or IDCODE 11..13) with the matching WSCC preset."""
     gens = []
     for pmu_cfg in cfg_frame.pmus:
@@ -780,7 +826,7 @@ def auto_generators(cfg_frame: Any, filters: tuple[FilterSpec, ...]) -> tuple[Ge
             continue
         gens.append(
             GeneratorSpec(
-                name=f"gen{k}",
+                name=f"{prefix}gen{k}",
                 block_idcode=pmu_cfg.idcode,
                 machine=WSCC_GENERATORS[k],
                 kv=WSCC_BUS_KV[k],
@@ -790,14 +836,24 @@ def auto_generators(cfg_frame: Any, filters: tuple[FilterSpec, ...]) -> tuple[Ge
     return tuple(gens)
 
 
-def bind(config: ServiceConfig, cfg_frame: Any) -> Binding:
-    """Resolves every generator's block and channels in ``cfg_frame`` (a ConfigFrame).
+def bind(config: ServiceConfig, cfg_frame: Any, stream: str = "") -> Binding:
+    """Resolves the channels in ``cfg_frame`` (a ConfigFrame) of every generator of stream ``stream``
+    (a PmuEndpoint name; generators without a ``source`` belong to the first stream).
 
     A generator that cannot be bound is left out and its problem reported (``generator[i].key``, reason):
-    the daemon logs it and keeps estimating the others.
+    the daemon logs it and keeps estimating the others. Automatic selection names the generators of a
+    second or later stream ``<stream>_gen<k>``.
     """
     problems: list[tuple[str, str]] = []
-    specs = config.generators if config.generators is not None else auto_generators(cfg_frame, config.filters)
+    first = config.pmu.name
+    if config.generators is not None:
+        indexed = [
+            (i, g) for i, g in enumerate(config.generators) if (g.source or first) == (stream or first)
+        ]
+    else:
+        prefix = f"{stream}_" if stream and stream != first else ""
+        indexed = list(enumerate(auto_generators(cfg_frame, config.filters, prefix)))
+    specs = [g for _, g in indexed]
     if config.generators is None and not specs:
         stations = ", ".join(f"{_station(p)!r}/{p.idcode}" for p in cfg_frame.pmus)
         problems.append(
@@ -808,7 +864,7 @@ def bind(config: ServiceConfig, cfg_frame: Any) -> Binding:
             )
         )
     bound = []
-    for i, g in enumerate(specs):
+    for i, g in indexed:
         path = f"generator[{i}]" if config.generators is not None else g.name
         block = None
         for j, pmu_cfg in enumerate(cfg_frame.pmus):

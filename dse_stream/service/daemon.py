@@ -1,9 +1,11 @@
 """The estimator daemon: asyncio, owns all I/O and time.
 
-``PdcClient`` (protocol layer) reads and decodes the stream and calls :meth:`Daemon.on_frame` for each data
-frame with the wall time its bytes were read. Frames go to a short queue drained on the event loop right
-after the read that delivered them; when more than one is waiting and the oldest is late by more than
-``timing.stale_after_s``, the late ones are skipped (the next kept frame predicts across them). Each kept
+One ``PdcClient`` (protocol layer) per configured stream reads and decodes it and calls
+:meth:`Daemon.on_frame` for each data frame with the wall time its bytes were read; each stream has its
+own :class:`Source` (pipeline, ordering, stale-frame gate), all share one event loop, metrics and sinks.
+Frames go to a short queue per stream, drained on the event loop right after the read that delivered them;
+when more than one is waiting and the oldest is late by more than ``timing.stale_after_s``, the late ones
+are skipped (the next kept frame predicts across them). Each kept
 frame runs through the :class:`~dse_stream.service.pipeline.Pipeline`; its estimates are published to the
 metrics and handed, without blocking, to the sink threads (Rerun, estimate file).
 
@@ -15,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import json
 import logging
 import math
@@ -28,8 +31,8 @@ from typing import Any
 
 import numpy as np
 
-from dse_stream.service.config import ServiceConfig, parse_host_port
-from dse_stream.service.metrics import Metrics
+from dse_stream.service.config import PmuEndpoint, ServiceConfig, parse_host_port
+from dse_stream.service.metrics import CONNECTION_STATES, Metrics
 from dse_stream.service.pipeline import FrameOutcome, Pipeline, StaleGate
 from dse_stream.service.sinks import EstimateFile, SinkWorker
 from dse_stream.service.summary import Summary
@@ -61,32 +64,52 @@ class RunStats:
         return out
 
 
-class Daemon:
-    """One stream, its pipeline, metrics and sinks. Build it, then ``await run()``."""
+class Source:
+    """One stream the daemon reads: its PDC client, pipeline, stale-frame gate and bookkeeping."""
 
-    def __init__(self, config: ServiceConfig) -> None:
-        self.config = config
-        self.pipeline = Pipeline(config)
-        self.metrics = Metrics(config.timing.deadline_s or 1.0 / 60.0)
-        self.stats = RunStats()
+    def __init__(self, endpoint: PmuEndpoint, config: ServiceConfig, index: int) -> None:
+        self.endpoint = endpoint
+        self.label = endpoint.name or f"{endpoint.host}:{endpoint.port}"
+        self.pipeline = Pipeline(config, stream=endpoint.name, seed_offset=100_000 * index)
         self.gate = StaleGate(config.timing.stale_after_s)
         self.pending: deque[tuple[Any, Any, int]] = deque()
         self.client: Any = None
+        self.state = "connecting"
+        self.bound_cfg: Any = None
+        self.cfg_key: Any = None
+        self.drain_scheduled = False
+        self.streamed_before = False
+        self.decoded_seen = 0
+        self.errors_seen: dict[str, int] = {}
+
+
+class Daemon:
+    """The streams, their pipelines, the metrics and the sinks. Build it, then ``await run()``."""
+
+    def __init__(self, config: ServiceConfig) -> None:
+        self.config = config
+        self.sources = [Source(ep, config, i) for i, ep in enumerate(config.pmus)]
+        self.metrics = Metrics(config.timing.deadline_s or 1.0 / 60.0)
+        self.stats = RunStats()
         self.workers: list[SinkWorker] = []
         self.viewer_worker: SinkWorker | None = None
         self.file_worker: SinkWorker | None = None
         self.web_viewer: Any = None
         self.metrics_port: int | None = None
         self.summary = Summary(enabled=config.outputs.summary)
-        self._bound_cfg: Any = None
-        self._cfg_key: Any = None
-        self._drain_scheduled = False
         self._loop: asyncio.AbstractEventLoop | None = None
         self._stop = asyncio.Event()
-        self._streamed_before = False
-        self._decoded_seen = 0
-        self._errors_seen: dict[str, int] = {}
         self.deadline_s = self.metrics.deadline_s
+
+    @property
+    def pipeline(self) -> Pipeline:
+        """The first stream's pipeline."""
+        return self.sources[0].pipeline
+
+    @property
+    def client(self) -> Any:
+        """The first stream's PDC client."""
+        return self.sources[0].client
 
     # ------------------------------------------------------------------------------ set-up and teardown
 
@@ -94,7 +117,10 @@ class Daemon:
         out = self.config.outputs
         if out.metrics:
             host, port = parse_host_port(out.metrics, "metrics")
-            self.metrics_port = self.metrics.serve(host, port)
+            try:
+                self.metrics_port = self.metrics.serve(host, port)
+            except OSError as exc:
+                raise OSError(f"cannot serve metrics on {host}:{port}: {exc.strerror or exc}") from exc
             log.info("metrics on http://%s:%d/metrics", host, self.metrics_port)
         if out.rrd or out.grpc or out.viewer:
             from dse_stream.service.viewer import RerunSink, WebViewer
@@ -113,9 +139,13 @@ class Daemon:
             )
             self.workers.append(self.viewer_worker)
         if out.out:
+            try:
+                estimate_file = EstimateFile(out.out)
+            except OSError as exc:
+                raise OSError(f"cannot write estimates to {out.out}: {exc.strerror or exc}") from exc
             self.file_worker = SinkWorker(
                 "file",
-                EstimateFile(out.out),
+                estimate_file,
                 out.queue_size,
                 on_drop=self.metrics.sink_dropped.labels("file").inc,
             )
@@ -130,49 +160,54 @@ class Daemon:
 
     # ------------------------------------------------------------------------------ client callbacks
 
-    def on_state(self, state: str, detail: str) -> None:
-        self.metrics.set_connection(state)
+    def on_state(self, src: Source, state: str, detail: str) -> None:
+        src.state = state
+        for st in CONNECTION_STATES:
+            self.metrics.connection.labels(st).set(sum(1 for x in self.sources if x.state == st))
         if state == "streaming":
-            if self._streamed_before:
+            if src.streamed_before:
                 self.stats.reconnects += 1
                 self.metrics.reconnects.inc()
-                log.warning("reconnected (%s): filters restart from the next good frames", detail)
-                self.pipeline.reset()
-                self.gate.reset()
+                log.warning(
+                    "%s reconnected (%s): filters restart from the next good frames", src.label, detail
+                )
+                src.pipeline.reset()
+                src.gate.reset()
                 self.metrics.reinitialised.inc()
-            self._streamed_before = True
+            src.streamed_before = True
         elif state == "backoff":
-            log.warning("link down: %s", detail)
+            log.warning("%s link down: %s", src.label, detail)
 
-    def on_frame(self, frame: Any, cfg: Any, recv_ns: int) -> None:
-        self.pending.append((frame, cfg, recv_ns))
-        if not self._drain_scheduled:
-            self._drain_scheduled = True
+    def on_frame(self, src: Source, frame: Any, cfg: Any, recv_ns: int) -> None:
+        src.pending.append((frame, cfg, recv_ns))
+        if not src.drain_scheduled:
+            src.drain_scheduled = True
             assert self._loop is not None
-            self._loop.call_soon(self._drain)
+            self._loop.call_soon(self._drain, src)
 
     # ------------------------------------------------------------------------------ the per-frame path
 
-    def _rebind(self, cfg: Any) -> None:
+    def _rebind(self, src: Source, cfg: Any) -> None:
         key = _config_key(cfg)
-        if key == self._cfg_key:
-            self._bound_cfg = cfg
+        if key == src.cfg_key:
+            src.bound_cfg = cfg
             return
-        first = self._cfg_key is None
-        self._cfg_key = key
-        self._bound_cfg = cfg
-        binding = self.pipeline.bind(cfg)
-        self.gate.reset()
+        first = src.cfg_key is None
+        src.cfg_key = key
+        src.bound_cfg = cfg
+        binding = src.pipeline.bind(cfg)
+        src.gate.reset()
         if not first:
             self.stats.config_changes += 1
             self.metrics.config_changes.inc()
-            log.warning("configuration changed: channels re-bound, filters restart")
+            log.warning("%s configuration changed: channels re-bound, filters restart", src.label)
         self.metrics.reinitialised.inc()
         for path, reason in binding.problems:
             log.error("cannot bind %s: %s", path, reason)
         gens = binding.generators
         log.info(
-            "bound %d generator(s) at %.6g frames/s: %s",
+            "%s: bound %d generator(s) at %.6g frames/s: %s",
+            src.label,
             len(gens),
             binding.data_rate,
             ", ".join(
@@ -181,45 +216,48 @@ class Daemon:
             )
             or "none",
         )
-        self.deadline_s = self.config.timing.deadline_s or binding.period_s
+        self.deadline_s = self.config.timing.deadline_s or min(
+            x.pipeline.binding.period_s for x in self.sources if x.pipeline.binding is not None
+        )
         if not any(math.isclose(self.deadline_s, edge) for edge in self.metrics.buckets):
             log.warning(
                 "deadline %.6f s is no histogram bucket edge (set timing.deadline_ms to have one)",
                 self.deadline_s,
             )
         self.metrics.deadline.set(self.deadline_s)
-        self.metrics.generators_bound.set(len(gens))
+        all_gens = [g for x in self.sources if x.pipeline.binding for g in x.pipeline.binding.generators]
+        self.metrics.generators_bound.set(len(all_gens))
         self.metrics.bind_generators((g.name, f.name) for g in gens for f in g.spec.filters)
         if self.viewer_worker is not None:
             from dse_stream.service.viewer import ViewerLayout
 
-            filters = tuple(dict.fromkeys(f.name for g in gens for f in g.spec.filters))
-            self.viewer_worker.put(ViewerLayout(tuple(g.name for g in gens), filters, self.deadline_s))
+            filters = tuple(dict.fromkeys(f.name for g in all_gens for f in g.spec.filters))
+            self.viewer_worker.put(ViewerLayout(tuple(g.name for g in all_gens), filters, self.deadline_s))
 
-    def _drain(self) -> None:
-        self._drain_scheduled = False
-        self._sync_decoder()  # the frames waiting here are decoded already: count them first
-        while self.pending:
-            frame, cfg, recv_ns = self.pending.popleft()
+    def _drain(self, src: Source) -> None:
+        src.drain_scheduled = False
+        self._sync_decoder(src)  # the frames waiting here are decoded already: count them first
+        while src.pending:
+            frame, cfg, recv_ns = src.pending.popleft()
             try:
-                self._handle(frame, cfg, recv_ns)
+                self._handle(src, frame, cfg, recv_ns)
             except Exception:  # never let one frame end the service
                 log.exception("frame at %s could not be processed", getattr(frame, "time", "?"))
-        self._sync_decoder()
+        self._sync_decoder(src)
 
-    def _handle(self, frame: Any, cfg: Any, recv_ns: int) -> None:
+    def _handle(self, src: Source, frame: Any, cfg: Any, recv_ns: int) -> None:
         self.stats.data_frames += 1
         self.metrics.data_frames.inc()
-        if cfg is not self._bound_cfg:
-            self._rebind(cfg)
+        if cfg is not src.bound_cfg:
+            self._rebind(src, cfg)
         start_ns = time.time_ns()
         age = start_ns / 1e9 - frame.time.seconds
-        if self.gate.is_stale(age, newer_waiting=bool(self.pending)):
-            outcome = self.pipeline.skip(frame)
+        if src.gate.is_stale(age, newer_waiting=bool(src.pending)):
+            outcome = src.pipeline.skip(frame)
             self._count_drop(outcome)
             self._count_gap(outcome)
             return
-        outcome = self.pipeline.process(frame)
+        outcome = src.pipeline.process(frame)
         est_ns = time.time_ns()
         if outcome.status != "processed":
             self._count_drop(outcome)
@@ -271,29 +309,30 @@ class Daemon:
         if self.file_worker is not None and any(gf.estimates for gf in outcome.generators):
             self.file_worker.put(outcome)
 
-    def _sync_decoder(self) -> None:
-        """Moves the decoder's counts (frames decoded, errors by kind) into the metrics."""
-        if self.client is None:
+    def _sync_decoder(self, src: Source) -> None:
+        """Moves a stream decoder's counts (frames decoded, errors by kind) into the metrics."""
+        if src.client is None:
             return
-        dec = self.client.decoder
+        dec = src.client.decoder
         decoded = int(dec.frames_decoded)
-        if decoded > self._decoded_seen:
-            n = decoded - self._decoded_seen
+        if decoded > src.decoded_seen:
+            n = decoded - src.decoded_seen
             self.metrics.frames_decoded.inc(n)
             self.metrics.frames_received.inc(n)
-            self._decoded_seen = decoded
+            src.decoded_seen = decoded
         for kind, count in dec.errors.items():
-            seen = self._errors_seen.get(kind, 0)
+            seen = src.errors_seen.get(kind, 0)
             if count > seen:
                 self.metrics.rejected(kind, count - seen)
-                self._errors_seen[kind] = count
+                src.errors_seen[kind] = count
 
     # ------------------------------------------------------------------------------ main
 
     async def _ticker(self) -> None:
         while True:
             await asyncio.sleep(1.0)
-            self._sync_decoder()
+            for src in self.sources:
+                self._sync_decoder(src)
             self.summary.update(self)
 
     async def run(self) -> int:
@@ -307,84 +346,103 @@ class Daemon:
         sys.setswitchinterval(SWITCH_INTERVAL_S)
         took = warm_up()
         log.info("filters ready (%.2f s to compile or load their kernels)", took)
-        self._open_outputs()
-        pmu = self.config.pmu
-        self.client = PdcClient(
-            pmu.host,
-            pmu.port,
-            transport=pmu.transport,
-            idcode=pmu.idcode,
-            udp_host=pmu.udp_host,
-            udp_port=pmu.udp_port,
-            config_kind=pmu.config_kind if pmu.config_kind in (2, 3) else 2,
-            on_frame=self.on_frame,
-            on_state=self.on_state,
-        )
+        try:
+            self._open_outputs()
+        except BaseException:
+            self._close_outputs()  # what did open (the metrics server, a worker) is closed again
+            raise
+        for src in self.sources:
+            pmu = src.endpoint
+            src.client = PdcClient(
+                pmu.host,
+                pmu.port,
+                transport=pmu.transport,
+                idcode=pmu.idcode,
+                udp_host=pmu.udp_host,
+                udp_port=pmu.udp_port,
+                config_kind=pmu.config_kind,
+                on_frame=functools.partial(self.on_frame, src),
+                on_state=functools.partial(self.on_state, src),
+            )
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError):
                 self._loop.add_signal_handler(sig, self._stop.set)
-        client_task = asyncio.create_task(self.client.run(), name="pdc-client")
+        clients = [asyncio.create_task(src.client.run(), name=f"pdc-{src.label}") for src in self.sources]
         ticker = asyncio.create_task(self._ticker(), name="ticker")
         stopper = asyncio.create_task(self._stop.wait())
         try:
-            waits = {client_task, stopper}
-            await asyncio.wait(waits, timeout=self.config.duration_s, return_when=asyncio.FIRST_COMPLETED)
-            if client_task.done() and client_task.exception() is not None:
-                log.error("the PDC client stopped: %s", client_task.exception())
+            await asyncio.wait(
+                {*clients, stopper}, timeout=self.config.duration_s, return_when=asyncio.FIRST_COMPLETED
+            )
+            for task in clients:
+                if task.done() and not task.cancelled() and task.exception() is not None:
+                    log.error("a PDC client stopped: %s", task.exception())
         finally:
-            for task in (client_task, ticker, stopper):
+            tasks = (*clients, ticker, stopper)
+            for task in tasks:
                 task.cancel()
-            for task in (client_task, ticker, stopper):
+            for task in tasks:
                 with contextlib.suppress(asyncio.CancelledError, Exception):
                     await task
             for sig in (signal.SIGINT, signal.SIGTERM):
                 with contextlib.suppress(NotImplementedError, RuntimeError):
                     self._loop.remove_signal_handler(sig)
-            self._drain()
-            self._sync_decoder()
+            for src in self.sources:
+                self._drain(src)
             self.summary.close(self)
             self._close_outputs()
             log.info("final %s", json.dumps(self.report()))
         return 0
 
     def report(self) -> dict[str, Any]:
-        """The run's accounting and timing figures (also logged as one JSON line at exit)."""
-        c = self.pipeline.counts
-        dec = self.client.decoder if self.client is not None else None
-        out: dict[str, Any] = {
-            "data_frames": self.stats.data_frames,
-            "processed": c.processed,
-            "skipped": c.skipped,
-            "duplicate": c.duplicate,
-            "out_of_order": c.out_of_order,
-            "unbound": c.unbound,
-            "gaps": c.gaps,
-            "missing": c.missing,
-            "invalid": c.invalid,
-            "lost": c.lost,
-            "filter_errors": c.filter_errors,
-            "first_t": c.first_t,
-            "last_t": c.last_t,
-            "reconnects": self.stats.reconnects,
-            "config_changes": self.stats.config_changes,
-            "decoded": int(dec.frames_decoded) if dec else 0,
-            "rejected": dict(dec.errors) if dec else {},
-            "deadline_s": self.deadline_s,
-            "deadline_misses": self.stats.deadline_misses,
-            "sink_dropped": {w.name: w.dropped for w in self.workers},
-            "mse": self.mse_table(),
-        }
+        """The run's accounting and timing figures, summed over the streams (logged as JSON at exit)."""
+        counts = [src.pipeline.counts for src in self.sources]
+        decoders = [src.client.decoder for src in self.sources if src.client is not None]
+        rejected: dict[str, int] = {}
+        for dec in decoders:
+            for kind, n in dec.errors.items():
+                rejected[kind] = rejected.get(kind, 0) + int(n)
+        out: dict[str, Any] = {"data_frames": self.stats.data_frames}
+        for key in (
+            "processed",
+            "skipped",
+            "duplicate",
+            "out_of_order",
+            "unbound",
+            "gaps",
+            "missing",
+            "invalid",
+            "lost",
+            "filter_errors",
+        ):
+            out[key] = sum(getattr(c, key) for c in counts)
+        firsts = [c.first_t for c in counts if c.first_t is not None]
+        lasts = [c.last_t for c in counts if c.last_t is not None]
+        out.update(
+            first_t=min(firsts) if firsts else None,
+            last_t=max(lasts) if lasts else None,
+            streams=len(self.sources),
+            reconnects=self.stats.reconnects,
+            config_changes=self.stats.config_changes,
+            decoded=sum(int(dec.frames_decoded) for dec in decoders),
+            rejected=rejected,
+            deadline_s=self.deadline_s,
+            deadline_misses=self.stats.deadline_misses,
+            sink_dropped={w.name: w.dropped for w in self.workers},
+            mse=self.mse_table(),
+        )
         out.update(self.stats.percentiles())
         return out
 
     def mse_table(self) -> dict[str, dict[str, list[float]]]:
         """Running MSE per generator and filter (states in STATE_NAMES order)."""
         table: dict[str, dict[str, list[float]]] = {}
-        for tr in self.pipeline.tracks:
-            for name, acc in tr.sq_sum.items():
-                n = tr.n_scored.get(name, 0)
-                if n:
-                    table.setdefault(tr.bound.name, {})[name] = [float(v) for v in acc / n]
+        for src in self.sources:
+            for tr in src.pipeline.tracks:
+                for name, acc in tr.sq_sum.items():
+                    n = tr.n_scored.get(name, 0)
+                    if n:
+                        table.setdefault(tr.bound.name, {})[name] = [float(v) for v in acc / n]
         return table
 
 

@@ -328,8 +328,10 @@ class Pipeline:
     processed (and again when it changes); frames before that are counted as ``unbound``.
     """
 
-    def __init__(self, config: ServiceConfig) -> None:
+    def __init__(self, config: ServiceConfig, stream: str = "", seed_offset: int = 0) -> None:
         self.config = config
+        self.stream = stream  # which of the configured streams this pipeline serves (PmuEndpoint.name)
+        self.seed_offset = seed_offset
         self.counts = Counts()
         self.binding: Binding | None = None
         self.tracks: list[_Track] = []
@@ -340,8 +342,8 @@ class Pipeline:
 
     def bind(self, cfg_frame: Any) -> Binding:
         """(Re)binds the channels to ``cfg_frame``; all filters restart from the next good frames."""
-        self.binding = bind(self.config, cfg_frame)
-        base = self.config.noise.seed
+        self.binding = bind(self.config, cfg_frame, self.stream)
+        base = self.config.noise.seed + self.seed_offset
         self.tracks = [
             _Track(g, self._noise_model, base + 1000 * (i + 1)) for i, g in enumerate(self.binding.generators)
         ]

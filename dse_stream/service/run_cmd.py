@@ -12,6 +12,7 @@ from pathlib import Path
 from dse_stream.service.config import (
     TRANSPORTS,
     ConfigError,
+    PmuEndpoint,
     ServiceConfig,
     check_noise,
     load_config,
@@ -90,9 +91,11 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "--pmu",
         metavar="HOST:PORT",
         type=_host_port,
+        action="append",
         default=None,
         help="the PMU/PDC to connect to (default 127.0.0.1:4712; for --transport udp, where "
-        "commands are sent)",
+        "commands are sent); repeat it to read several streams (the second is named pmu2, its generators "
+        "pmu2_gen1.., and so on; same transport and IDCODE, TCP only)",
     )
     p.add_argument(
         "--transport",
@@ -182,14 +185,30 @@ def build_config(args: argparse.Namespace) -> ServiceConfig:
     """The configuration file (or the defaults) with the flags applied; raises ConfigError."""
     cfg = load_config(args.config)
     pmu = cfg.pmu
-    if args.pmu is not None:
-        pmu = replace(pmu, host=args.pmu[0], port=args.pmu[1])
+    more = cfg.more_pmus
+    if args.pmu:
+        (host, port), *others = args.pmu
+        pmu = replace(pmu, host=host, port=port)
+        more = tuple(PmuEndpoint(host=h, port=pt, name=f"pmu{i + 2}") for i, (h, pt) in enumerate(others))
     if args.transport is not None:
         pmu = replace(pmu, transport=args.transport)
     if args.udp_listen is not None:
         pmu = replace(pmu, udp_host=args.udp_listen[0], udp_port=args.udp_listen[1])
     if args.idcode is not None:
         pmu = replace(pmu, idcode=args.idcode)
+    if args.pmu and len(args.pmu) > 1:
+        more = tuple(replace(ep, idcode=pmu.idcode, config_kind=pmu.config_kind) for ep in more)
+        if pmu.transport != "tcp":
+            raise ConfigError(
+                [
+                    (
+                        "--pmu",
+                        "several streams from the command line need --transport tcp; "
+                        "use [[pmu]] tables for UDP streams",
+                    )
+                ],
+                "command line",
+            )
     noise = cfg.noise
     if args.noise is not None:
         noise = noise_spec_from_text(args.noise, noise.seed)
@@ -221,7 +240,14 @@ def build_config(args: argparse.Namespace) -> ServiceConfig:
         gens = tuple(replace(g, filters=tuple(by_name.get(f.name, f) for f in g.filters)) for g in gens)
     duration = args.duration if args.duration is not None else cfg.duration_s
     return replace(
-        cfg, pmu=pmu, noise=noise, outputs=out, filters=filters, generators=gens, duration_s=duration
+        cfg,
+        pmu=pmu,
+        more_pmus=more,
+        noise=noise,
+        outputs=out,
+        filters=filters,
+        generators=gens,
+        duration_s=duration,
     )
 
 
