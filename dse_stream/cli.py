@@ -18,7 +18,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    from dse_stream.c37118 import decode_cmd
+    from dse_stream import decode_cmd
     from dse_stream.service import run_cmd
 
     run_cmd.register(sub)

@@ -26,8 +26,7 @@ from pathlib import Path
 import pytest
 
 from dse_stream.c37118 import CommandFrame, ConfigFrame, DataFrame
-from dse_stream.c37118.capture import CaptureReader
-from dse_stream.c37118.decode_cmd import CaptureDecoder
+from dse_stream.c37118.capture import CaptureDecoder, CaptureReader
 
 FIXTURES = Path(__file__).parent / "fixtures" / "tshark"
 CAPTURES = [

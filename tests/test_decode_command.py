@@ -13,6 +13,7 @@ from pathlib import Path
 import dpkt
 import pytest
 
+from dse_stream import decode_cmd
 from dse_stream.c37118 import (
     AnalogChannel,
     Command,
@@ -26,7 +27,6 @@ from dse_stream.c37118 import (
     PmuData,
     Stat,
     Timestamp,
-    decode_cmd,
     encode_frame,
 )
 

@@ -1,8 +1,8 @@
 """Read C37.118 bytes out of capture files: .pcap / .pcapng (via dpkt) or a raw byte-stream file.
 
-This module only recovers *byte streams* with their source; it knows nothing about frames. The caller
-feeds the chunks to the sans-IO decoder (`StreamDecoder` for a TCP stream or a raw file, one datagram
-at a time for UDP).
+`CaptureReader` recovers *byte streams* with their source and knows nothing about frames;
+`CaptureDecoder` feeds its chunks to the sans-IO decoder (a `StreamDecoder` per TCP direction or raw file,
+one datagram at a time for UDP), sharing configurations across flows so a TCP/UDP split decodes.
 
 - TCP: reassembled per connection and direction, ordered by sequence number (32-bit wrap-around),
   retransmitted and overlapping bytes dropped, out-of-order segments held until the gap is filled.
@@ -24,9 +24,12 @@ import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 import dpkt
+
+from .frames import ConfigFrame, DataFrame
+from .stream import StreamDecoder
 
 RAW_CHUNK = 65536
 """Bytes per chunk when reading a raw byte-stream file."""
@@ -375,3 +378,59 @@ def _network_layer(linktype: int, buf: bytes):
 def read_capture(source: str | Path | BinaryIO) -> Iterator[Chunk]:
     """Shorthand for `iter(CaptureReader(source))`."""
     return iter(CaptureReader(source))
+
+
+class CaptureDecoder:
+    """Decode every frame of a capture: one `StreamDecoder` per flow, configurations shared across flows.
+
+    Iterating yields ``(chunk, offset, item, config)``: the chunk in which the frame ended, the frame's
+    byte offset in its flow (0 for a UDP datagram), the frame or C37118Error, and (for data frames) the
+    configuration it was decoded with. At the end, a frame cut short in any flow comes as an error.
+    """
+
+    def __init__(self, reader: CaptureReader, ports: set[int] | None = None) -> None:
+        self.reader = reader
+        self.ports = ports
+        self.decoders: dict[Flow, StreamDecoder] = {}
+        self.configs: dict[int, ConfigFrame] = {}
+
+    def _wanted(self, flow: Flow) -> bool:
+        if not self.ports:
+            return True
+        return any(end is not None and end[1] in self.ports for end in (flow.src, flow.dst))
+
+    def __iter__(self) -> Iterator[tuple[Chunk, int, Any, ConfigFrame | None]]:
+        for chunk in self.reader:
+            if not self._wanted(chunk.flow):
+                continue
+            decoder = self.decoders.get(chunk.flow)
+            if decoder is None:
+                decoder = self.decoders[chunk.flow] = StreamDecoder()
+                for cfg in self.configs.values():
+                    decoder.add_config(cfg)
+            if chunk.flow.transport == "udp":  # one datagram = one frame
+                one = decoder.decode(chunk.data, 0)
+                items: list[tuple[int, Any]] = [] if one is None else [(0, one)]
+            else:
+                # Bytes missing from the capture (chunk.gap) are not marked to the decoder: the frame
+                # they cut fails its CRC and the decoder resynchronises, one error for one lost frame.
+                items = decoder.feed_with_offsets(chunk.data)
+            for offset, item in items:
+                config = None
+                if isinstance(item, ConfigFrame):
+                    self._share(item, decoder)
+                elif isinstance(item, DataFrame):
+                    config = decoder.configs.get(item.idcode)
+                yield chunk, offset, item, config
+        for flow, decoder in self.decoders.items():
+            for offset, item in decoder.finish_with_offsets():
+                config = decoder.configs.get(item.idcode) if isinstance(item, DataFrame) else None
+                yield Chunk(flow, b"", 0, 0.0), offset, item, config
+
+    def _share(self, cfg: ConfigFrame, origin: StreamDecoder) -> None:
+        if cfg.kind == 1:
+            return  # CFG-1 says what a PMU can send, not what it sends
+        self.configs[cfg.idcode] = cfg
+        for decoder in self.decoders.values():
+            if decoder is not origin:
+                decoder.add_config(cfg)

@@ -30,7 +30,8 @@ from typing import Any
 
 import numpy as np
 
-from dse_stream.estimation.model import N_STATES, MachineParams, equilibrium, wrap_angle
+from dse_stream.estimation.model import N_STATES, wrap_angle
+from dse_stream.estimation.priors import PAPER_R, initial_state, process_covariance, single_gaussian_noise
 from dse_stream.service.config import Binding, BoundGenerator, FilterSpec, NoiseSpec, ServiceConfig, bind
 
 log = logging.getLogger(__name__)
@@ -81,34 +82,6 @@ class NoiseSource:
         return pq + self._draws[i], bool(self._lost[i])
 
 
-PAPER_R = np.diag([1.9e-4, 1.9e-4])
-"""R when the stream is used as it is (``noise = "none"``): the paper's mixture variance 0.9e-4 + 0.1e-3."""
-QFRAC = 0.01
-P0_FLOOR = np.array([1e-6, (0.005 / 60.0) ** 2, 1e-6, 1e-6])
-
-
-def default_covariances(p: MachineParams, period: float, R: np.ndarray, x_of_pq) -> tuple[np.ndarray, ...]:
-    """``(P0, Q)`` by the rule of the reproduction (pmu_emulator/experiment/setup.py, documented there):
-    Q from 1 % of 1 pu of unmodelled torque, field and q-axis disturbance per frame; P0 the first frame's
-    noise mapped through the equilibrium (``J R J^T``) plus a floor. ``x_of_pq(P, Q)`` -> x0 ``(4,)``.
-    """
-    s_w2 = (QFRAC * period / (2.0 * p.H)) ** 2
-    Q = np.zeros((4, 4))
-    Q[0, 0] = p.omega0**2 * s_w2 * period**2 / 3.0
-    Q[0, 1] = Q[1, 0] = p.omega0 * s_w2 * period / 2.0
-    Q[1, 1] = s_w2
-    Q[2, 2] = (QFRAC * period / p.Td01) ** 2
-    Q[3, 3] = (QFRAC * period / p.Tq01) ** 2
-    J = np.empty((4, 2))
-    h = 1e-6
-    for j in range(2):
-        dz = np.zeros(2)
-        dz[j] = h
-        J[:, j] = (x_of_pq(*dz) - x_of_pq(*(-dz))) / (2 * h)
-    P0 = J @ R @ J.T + np.diag(P0_FLOOR)
-    return 0.5 * (P0 + P0.T), Q
-
-
 def build_filter(
     spec: FilterSpec,
     bound: BoundGenerator,
@@ -125,7 +98,7 @@ def build_filter(
     The filter table's ``q``, ``r``, ``p0`` (diagonals) replace the defaults; ``ensemble`` is the EnKF's
     member count; the Gaussian-sum UKF gets the configured noise mixture (or one Gaussian of R).
     """
-    from dse_stream.estimation.noise import GaussianMixture, MeasurementNoise
+    from dse_stream.estimation.noise import MeasurementNoise
     from dse_stream.estimation.registry import make_filter
 
     st = dict(spec.settings)
@@ -150,9 +123,7 @@ def build_filter(
         if noise_model is not None and noise_model.is_mixture and "r" not in spec.settings:
             opts["mixture"] = MeasurementNoise(noise_model.channels)
         else:
-            opts["mixture"] = MeasurementNoise(
-                tuple(GaussianMixture([1.0], [0.0], [R[i, i]]) for i in range(2))
-            )
+            opts["mixture"] = single_gaussian_noise(R)
         R = None
     st.pop("seed", None)
     st.pop("inflation", None)
@@ -489,17 +460,13 @@ class Pipeline:
         vt = float(np.mean([m.vt for m in ms]))
         theta = float(np.angle(np.mean([np.exp(1j * m.theta) for m in ms])))
         machine = tr.bound.spec.machine
-
-        def x_of(dp: float, dq: float) -> np.ndarray:
-            return equilibrium(pt + dp, qt + dq, vt, theta, machine)[0]
-
-        x0 = x_of(0.0, 0.0)
         model = self._noise_model
         var = np.diag(model.covariance) if model is not None else np.diag(PAPER_R)
         # A channel without noise, or without a variance (Cauchy), still needs an R: the paper's.
         R = np.diag(np.where(np.isfinite(var) & (var > 0), var, np.diag(PAPER_R)))
         # The init average of n frames has 1/n of one frame's noise.
-        P0, Q = default_covariances(machine, self.period_s, R / len(ms), x_of)
+        x0, P0 = initial_state(np.array([pt, qt]), vt, theta, machine, R / len(ms))
+        Q = process_covariance(machine, self.period_s)
         last = ms[-1]
         u0 = last.inputs
         tr.filters = {

@@ -174,7 +174,7 @@ def summarise(result) -> dict:
             "final_state": truth.x[-1].tolist(),
         },
         "setup": {
-            "rule": setup.__doc__.strip(),
+            "rule": setup.RULE,
             "R": result.R.tolist(),
             "Q_per_frame": result.Q.tolist(),
             "noise_model": repr(result.noise_model),
