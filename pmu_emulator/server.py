@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dse_stream.c37118 import aio
 from dse_stream.c37118.aio import DEFAULT_HOST, DEFAULT_TCP_PORT, DEFAULT_UDP_PORT, PmuServer
 from dse_stream.c37118.frames import Command, CommandFrame, DataFrameCodec, encode_frame
 from pmu_emulator.commands import CommandPayloadError, decode_load_change
@@ -296,19 +297,11 @@ def parse_rate(text: str) -> int:
 
 
 def parse_host_port(text: str) -> tuple[str, int]:
-    """argparse type for ``HOST:PORT`` (IPv6 as ``[::1]:4713``)."""
-    host, sep, port = text.rpartition(":")
-    if not sep or not host:
-        raise argparse.ArgumentTypeError(f"{text!r} is not HOST:PORT (e.g. 127.0.0.1:4713)")
-    if host.startswith("[") and host.endswith("]"):
-        host = host[1:-1]
+    """argparse type for a destination ``HOST:PORT`` (IPv6 as ``[::1]:4713``; port 1..65535)."""
     try:
-        number = int(port)
-    except ValueError:
-        number = -1
-    if not 1 <= number <= 65535:
-        raise argparse.ArgumentTypeError(f"{text!r}: port {port!r} must be an integer in 1..65535")
-    return host, number
+        return aio.parse_host_port(text, "destination", min_port=1)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def parse_port(text: str) -> int:

@@ -109,10 +109,23 @@ def test_garbage_between_frames_is_one_counted_error_each_with_its_offset(stream
 
 def test_truncated_frame_followed_by_a_good_one_is_reported_and_the_good_one_kept(stream) -> None:
     _, frames = stream
+    assert 20 + len(frames[3]) < len(frames[2])  # the good frame ends inside the cut one's claimed span
     data = frames[1] + frames[2][:20] + frames[3] + frames[4]
     reader = FrameReader()
     out = reader.feed(data)
     assert [x for x in out if isinstance(x, bytes)] == [frames[1], frames[3], frames[4]]
+    (err,) = [x for x in out if isinstance(x, C37118Error)]
+    assert isinstance(err, Truncated) and err.offset == len(frames[1])
+    assert f"starts at stream offset {len(frames[1]) + 20}" in str(err)
+    assert reader.errors == {"truncated": 1}
+
+
+def test_truncated_frame_whose_claimed_span_ends_inside_the_next_frame_is_a_crc_mismatch(stream) -> None:
+    _, frames = stream
+    data = frames[1] + frames[2][:20] + frames[2] + frames[4]  # the cut frame "completes" inside the next
+    reader = FrameReader()
+    out = reader.feed(data)
+    assert [x for x in out if isinstance(x, bytes)] == [frames[1], frames[2], frames[4]]
     (err,) = [x for x in out if isinstance(x, C37118Error)]
     assert isinstance(err, CrcMismatch) and err.offset == len(frames[1])
     assert reader.errors == {"crc_mismatch": 1}
@@ -162,6 +175,72 @@ def test_megabytes_of_junk_pass_in_bounded_memory_and_time(stream) -> None:
     assert frames[1] in got and sum(reader.errors.values()) >= 1
 
 
+def _returned_at(reader: FrameReader, data: bytes, pieces: list[bytes]) -> list[tuple[int, int, object]]:
+    """Feed ``pieces`` (which concatenate to ``data``) one by one; return (offset, end of the feed that
+    returned it, item) for everything the reader returns."""
+    assert b"".join(pieces) == data
+    got = []
+    fed = 0
+    for piece in pieces:
+        fed += len(piece)
+        got += [(off, fed, item) for off, item in reader.feed_with_offsets(piece)]
+    return got
+
+
+def test_good_frames_after_a_crc_bad_frame_holding_a_false_sync_are_not_held_back() -> None:
+    # The daemon's fault: a corrupt frame whose payload holds 0xAA + a plausible header claiming 65,520
+    # bytes; the frames behind it used to wait until that many bytes had arrived (~745 frames here).
+    cfg = make_config()
+    good = [encode_frame(make_data(cfg, i), cfg) for i in range(800)]
+    bad = bytearray(good[0])
+    bad[30:34] = b"\xaa\x01\xff\xf0"  # data frame, version 1, FRAMESIZE 65,520; the CHK no longer matches
+    for pieces in ([bytes(bad)] + good, [bytes([b]) for b in bytes(bad) + b"".join(good[:40])]):
+        reader = FrameReader()
+        data = b"".join(pieces)
+        got = _returned_at(reader, data, pieces)
+        assert isinstance(got[0][2], CrcMismatch) and got[0][:2] == (0, len(bad))
+        frames = [(off, when, item) for off, when, item in got if isinstance(item, bytes)]
+        ends = [len(bad) + len(good[0]) * (i + 1) for i in range(len(frames))]
+        assert [item for _, _, item in frames] == good[: len(frames)] and len(frames) >= 40
+        assert [when for _, when, _ in frames] == ends  # each one by the feed that completed it
+        assert reader.errors == {"crc_mismatch": 1} and reader.pending == 0
+
+
+def test_good_frames_after_junk_holding_a_huge_framesize_are_not_held_back(stream) -> None:
+    cfg, _ = stream
+    good = [encode_frame(make_data(cfg, i), cfg) for i in range(60)]
+    junk = b"\x00\x13\x37 not a frame \xaa\x01\xff\xff more junk \xaa\x31\x80\x00\xaa\x52\x12\x34 end"
+    reader = FrameReader()
+    got = _returned_at(reader, junk + b"".join(good), [junk] + good)
+    assert [(off, type(item)) for off, _, item in got[:1]] == [(0, BadSync)]
+    assert [item for _, _, item in got[1:]] == good
+    assert [when for _, when, _ in got[1:]] == [len(junk) + len(good[0]) * (i + 1) for i in range(len(good))]
+    assert reader.errors == {"bad_sync": 1} and reader.pending == 0
+
+    # The same false start cut across feeds and not reported as lost sync: one Truncated at its offset.
+    reader = FrameReader()
+    false_start = b"\xaa\x01\xff\xff" + bytes(10)
+    got = _returned_at(reader, good[0] + false_start + b"".join(good[1:]), [good[0], false_start[:3]] + [
+        false_start[3:] + good[1]] + good[2:])  # fmt: skip
+    assert [type(item) for _, _, item in got[:2]] == [bytes, Truncated]
+    assert got[1][0] == len(good[0]) and got[2][0] == len(good[0]) + len(false_start)
+    assert [item for _, _, item in got if isinstance(item, bytes)] == good
+
+
+def test_dense_crafted_candidates_stay_bounded_and_do_not_hold_back_the_next_frame(stream) -> None:
+    _, frames = stream
+    crafted = b"\xaa\x01\x07\xd0" * 25_000  # a candidate claiming 2,000 bytes every 4 bytes
+    reader = FrameReader(max_frame_size=2000)
+    start = time.monotonic()
+    got = []
+    for i in range(0, len(crafted), 4096):
+        got += reader.feed(crafted[i : i + 4096])
+        assert reader.pending <= 2000 + 4096
+    got += reader.feed(frames[1])  # a candidate 4 bytes before it claims 2,000 bytes: frames[1] is inside
+    assert got[-1] == frames[1] and [type(x) for x in got[:-1]] == [CrcMismatch]
+    assert time.monotonic() - start < 60  # generous: ~1 s here
+
+
 def test_stream_ending_inside_a_frame_is_truncated(stream) -> None:
     _, frames = stream
     reader = FrameReader()
@@ -170,14 +249,14 @@ def test_stream_ending_inside_a_frame_is_truncated(stream) -> None:
     assert isinstance(err, Truncated) and off == err.offset == len(frames[1])
 
 
-def test_frames_behind_a_false_start_at_the_end_are_recovered_on_finish(stream) -> None:
+def test_frames_behind_a_false_start_come_out_without_waiting_for_its_claimed_length(stream) -> None:
     _, frames = stream
     reader = FrameReader()
     false_start = b"\xaa\x01\x10\x00"  # claims 4096 bytes that never come
-    assert reader.feed(false_start + frames[1]) == []
-    out = reader.finish()
+    out = reader.feed_with_offsets(false_start + frames[1])
     assert isinstance(out[0][1], Truncated) and out[0][0] == 0
-    assert out[1] == (len(false_start), frames[1])
+    assert out[1:] == [(len(false_start), frames[1])]
+    assert reader.pending == 0 and reader.finish() == []
 
 
 def test_offsets_are_absolute_across_feeds(stream) -> None:
@@ -348,6 +427,43 @@ def test_every_frame_survives_junk_between_frames(stream, items) -> None:
     got = reader.feed(blob) + [x for _, x in reader.finish()]
     assert [x for x in got if isinstance(x, bytes)] == sent
     assert sum(reader.errors.values()) == sum(1 for _, junk in items if junk)
+
+
+FALSE_START = st.tuples(
+    st.sampled_from([0x01, 0x02, 0x12, 0x31, 0x42, 0x51]),
+    st.one_of(st.integers(16, 400), st.integers(16, 65_535)),
+).map(lambda t: ("junk", bytes([0xAA, t[0]]) + struct.pack(">H", t[1])))
+PIECES_WITH_FALSE_STARTS = st.lists(
+    st.one_of(
+        st.integers(0, 12).map(lambda i: ("frame", i)),
+        st.binary(min_size=1, max_size=40).map(lambda b: ("junk", b)),
+        st.integers(0, 12).map(lambda i: ("cut", i)),
+        FALSE_START,
+    ),
+    max_size=25,
+)
+
+
+# derandomize: a false start whose claimed bytes happen to carry a valid CRC (p = 2**-16) would be a frame,
+# so a fixed set of examples keeps this test deterministic.
+@settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(PIECES_WITH_FALSE_STARTS, st.data())
+def test_false_starts_hold_back_no_frame_whatever_the_chunking(stream, pieces, data) -> None:
+    _, frames = stream
+    blob = _assemble(frames, pieces)
+    cuts = data.draw(st.lists(st.integers(0, len(blob)), max_size=30))
+    assert _run(blob, cuts) == _run(blob, []) == _run(blob, list(range(len(blob))))
+    whole = []  # (offset, end) of every whole frame put in the stream
+    at = 0
+    for what, x in pieces:
+        size = len(_assemble(frames, [(what, x)]))
+        if what == "frame":
+            whole.append((at, at + size))
+        at += size
+    reader = FrameReader()
+    returned = _returned_at(reader, blob, [bytes([b]) for b in blob])
+    assert [(off, when) for off, when, item in returned if isinstance(item, bytes)] == whole
+    assert all(isinstance(x, C37118Error) for _, x in reader.finish())
 
 
 @settings(max_examples=200, deadline=None)

@@ -26,6 +26,7 @@ import asyncio
 import contextlib
 import dataclasses
 import logging
+import re
 import time
 from collections import Counter
 from collections.abc import Callable, Mapping
@@ -53,6 +54,26 @@ DEFAULT_TCP_PORT = 4712
 DEFAULT_UDP_PORT = 4713
 
 Peer = tuple[str, int]
+
+
+def parse_host_port(text: str, what: str = "address", min_port: int = 0) -> Peer:
+    """``"HOST:PORT"`` (``[v6]:PORT`` for IPv6) -> ``(host, port)``; ValueError saying what is wrong.
+
+    ``min_port`` is 0 where 0 means "any free port" (a listener) and 1 for a destination.
+    """
+    host, sep, port = text.strip().rpartition(":")
+    if host.startswith("[") and host.endswith("]"):
+        host = host[1:-1]
+    elif ":" in host:
+        host = ""  # an IPv6 address without brackets: ambiguous
+    if not sep or not host or "[" in host or "]" in host:
+        raise ValueError(f"{what} {text!r} is not HOST:PORT (e.g. 127.0.0.1:4713, IPv6 as [::1]:4713)")
+    number = int(port) if re.fullmatch(r"[0-9]{1,5}", port) else -1
+    if not min_port <= number <= 65535:
+        raise ValueError(f"{what} {text!r}: port {port!r} must be an integer in {min_port}..65535")
+    return host, number
+
+
 ConfigSource = Callable[[int], "ConfigFrame | None"] | Mapping[int, ConfigFrame]
 
 _CFG_COMMANDS = {Command.SEND_CFG1: 1, Command.SEND_CFG2: 2, Command.SEND_CFG3: 3}

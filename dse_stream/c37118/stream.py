@@ -8,7 +8,9 @@ Neither does any I/O: feed them bytes from wherever they come.
 from __future__ import annotations
 
 from binascii import crc_hqx
+from bisect import bisect_left
 from collections import Counter
+from heapq import heapify, heappop, heappush
 
 from .codec import decode_frame
 from .config import CONT_LAST, reassemble_cfg3
@@ -31,6 +33,7 @@ from .frames import (
     MAX_FRAME_SIZE,
     MIN_FRAME_SIZE,
     SYNC_BYTE,
+    VERSIONS,
     Cfg3Fragment,
     CommandFrame,
     ConfigFrame,
@@ -42,6 +45,12 @@ from .frames import (
 MAX_PENDING_FRAGMENTS = 1024
 """A CFG-3 in more fragments than this (~64 MiB) is dropped as a FragmentError."""
 
+_LAST_FRAME_TYPE = max(FrameType)
+_CANDIDATE_SYNC2 = bytes(
+    not b & 0x80 and (b & 0x0F) in VERSIONS and (b >> 4) <= _LAST_FRAME_TYPE for b in range(256)
+)
+"""Indexed by the byte after 0xAA: 1 where it is a known frame type with a known version."""
+
 
 class FrameReader:
     """Cut a byte stream into validated frames.
@@ -49,22 +58,33 @@ class FrameReader:
     ``feed(chunk)`` returns, in stream order, each whole frame (``bytes``, SYNC/FRAMESIZE/CHK checked) and
     each error (a ``C37118Error`` with ``.offset`` = absolute byte offset in the stream).
 
+    A *candidate* is a 0xAA byte followed by a known frame type with version 1 or 2 and a FRAMESIZE in
+    ``MIN_FRAME_SIZE..max_frame_size``; it is a frame when its last two bytes are the CRC of the others.
+
     Guarantees:
 
     - never raises on bad bytes; after an error it skips to the next 0xAA byte that starts a valid frame;
       every loss of sync is reported once, as one error at the offset where it happened (the bytes skipped
       while resynchronising are part of that error), and counted in ``errors`` by kind;
-    - the output does not depend on how the bytes are chunked: a decision is taken only when the bytes it
-      needs have all arrived, so feeding byte by byte or all at once gives the same frames and errors;
-    - memory is bounded by one maximum frame (``max_frame_size`` <= 65,535) plus the chunk being fed; nothing
-      is allocated from a length read off the wire beyond that bound;
-    - time is linear in the bytes fed (crafted input aside): every byte is scanned for SYNC once, a whole
-      frame is copied once, and
-      a CRC is computed only over a candidate whose header is plausible (0xAA, a valid type/version byte, a
-      FRAMESIZE in range). A candidate that fails its CRC is rescanned from its second byte so that a good
-      frame hidden behind a truncated one is not lost; that rescan costs at most ``max_frame_size`` bytes per
-      false candidate, which only crafted input produces in bulk (lower ``max_frame_size`` to bound it
-      further).
+    - nothing waits behind a false start: a frame that overlaps no other valid frame (true of every frame of
+      a well-formed stream, whatever garbage, truncated or corrupt frames lie between them) is returned by
+      the very ``feed`` that completes it. A candidate still waiting for the bytes its FRAMESIZE claims is
+      given up as soon as a complete valid frame lies inside that claimed span (the bytes before it are one
+      ``Truncated`` error at the candidate's offset); a complete candidate is a frame if its CRC is valid and
+      no valid frame lies wholly inside it;
+    - the output does not depend on how the bytes are chunked: every decision is a function of the stream's
+      bytes alone, taken once the bytes it needs have arrived, so feeding byte by byte or all at once gives
+      the same frames and errors; ``finish`` therefore returns only errors (a frame behind a false start has
+      already come out);
+    - memory is bounded by one maximum frame (``max_frame_size`` <= 65,535) plus the chunk being fed, plus
+      a few integers per candidate in those bytes; nothing is allocated from a length read off the wire;
+    - time is linear in the bytes fed on real streams (clean, corrupt, truncated, or with random junk
+      between frames): every byte is scanned for SYNC at most twice (to cut, and to look inside a candidate
+      for frames), a candidate's CRC is computed once, when its claimed bytes have arrived, and a frame is
+      copied once. The worst case is crafted input dense with candidates claiming large sizes
+      (``AA 01 AA 01 ...`` has one every 2 bytes): each costs a CRC over its claimed size, i.e. up to
+      ``max_frame_size / 2`` bytes of CRC per byte fed (measured: ~80 us per byte at 65,535); lower
+      ``max_frame_size`` to bound it.
     """
 
     def __init__(self, max_frame_size: int = MAX_FRAME_SIZE) -> None:
@@ -78,6 +98,11 @@ class FrameReader:
         self._buf = bytearray()
         self._base = 0  # stream offset of _buf[0]
         self._lost = False  # True from an error until the next good frame
+        # Every complete valid frame in the buffer, wherever it starts (stream offsets, sorted by start):
+        self._found_starts: list[int] = []
+        self._found_ends: list[int] = []
+        self._searched = 0  # every candidate in the buffer starting before this stream offset was looked at
+        self._waiting: list[int] = []  # heap of (end << 16 | size) of candidates not complete yet
 
     @property
     def offset(self) -> int:
@@ -101,19 +126,70 @@ class FrameReader:
         return self._scan(eof=False)
 
     def finish(self) -> list[tuple[int, bytes | C37118Error]]:
-        """End of stream: what is left becomes frames (found behind a false start that can never complete) and
-        errors (a frame cut short is ``Truncated``), with their offsets. The reader can then take a new
-        stream."""
+        """End of stream: what is left becomes errors (a frame cut short is ``Truncated``), with their
+        offsets. The reader can then take a new stream."""
         out = self._scan(eof=True)
         self._lost = False
+        self._found_starts.clear()
+        self._found_ends.clear()
+        self._waiting.clear()
+        self._searched = self._base
         return out
+
+    def _look_at(self, lo: int, stop: int) -> None:
+        """Look at every candidate starting in ``buf[lo:stop]`` (their headers have arrived): record it if it
+        is complete with a valid CRC, queue it if its bytes have not all arrived."""
+        buf = self._buf
+        base = self._base
+        n = len(buf)
+        limit = self.max_frame_size
+        i = lo
+        while i < stop:
+            i = buf.find(SYNC_BYTE, i, stop)
+            if i < 0:
+                break
+            if _CANDIDATE_SYNC2[buf[i + 1]]:
+                size = (buf[i + 2] << 8) | buf[i + 3]
+                if MIN_FRAME_SIZE <= size <= limit:
+                    end = i + size
+                    if end > n:
+                        heappush(self._waiting, (base + end) << 16 | size)
+                    elif not crc_hqx(buf[i:end], 0xFFFF):
+                        self._found_starts.append(base + i)  # in order: all starts found so far are < lo
+                        self._found_ends.append(base + end)
+            i += 1
+
+    def _check_waiting(self) -> None:
+        """Check the queued candidates whose bytes have all arrived; record the valid ones."""
+        waiting = self._waiting
+        base = self._base
+        buf = self._buf
+        top = base + len(buf)
+        starts = self._found_starts
+        while waiting and waiting[0] >> 16 <= top:
+            v = heappop(waiting)
+            end = (v >> 16) - base
+            start = end - (v & 0xFFFF)
+            if start >= 0 and not crc_hqx(buf[start:end], 0xFFFF):
+                k = bisect_left(starts, base + start)
+                starts.insert(k, base + start)
+                self._found_ends.insert(k, base + end)
 
     def _scan(self, eof: bool) -> list[tuple[int, bytes | C37118Error]]:
         buf = self._buf
+        base = self._base
+        starts = self._found_starts
+        ends = self._found_ends
+        nfound = len(starts)
+        k = 0  # index of the first found frame starting at or after pos
         out: list[tuple[int, bytes | C37118Error]] = []
         n = len(buf)
         pos = 0
         limit = self.max_frame_size
+        if self._waiting:
+            self._check_waiting()
+            nfound = len(starts)
+        searched = self._searched  # every candidate starting before it was looked at
         while pos < n:
             if buf[pos] != SYNC_BYTE:
                 if not self._lost:
@@ -138,38 +214,99 @@ class FrameReader:
                 size = (buf[pos + 2] << 8) | buf[pos + 3]
                 if b1 & 0x80:
                     err = BadSync(f"SYNC second byte 0x{b1:02X} has the reserved bit 7 set")
-                elif (b1 & 0x0F) not in (1, 2):
+                elif (b1 & 0x0F) not in VERSIONS:
                     err = BadVersion(
                         f"SYNC version {b1 & 0x0F} (byte 0x{b1:02X}); only 1 (2005) and 2 (2011) exist"
                     )
-                elif (b1 >> 4) > 5:
+                elif (b1 >> 4) > _LAST_FRAME_TYPE:
                     err = UnknownFrameType(f"SYNC frame type {b1 >> 4} (byte 0x{b1:02X}) is not defined")
                 elif not MIN_FRAME_SIZE <= size <= limit:
                     err = FrameSizeOutOfRange(f"FRAMESIZE {size} outside {MIN_FRAME_SIZE}..{limit}")
-                elif n - pos < size:
-                    if not eof:
-                        break
-                    err = Truncated(f"stream ended inside a frame: {n - pos} of its {size} bytes")
                 else:
                     end = pos + size
-                    frame = bytes(buf[pos:end])
-                    if not crc_hqx(frame, 0xFFFF):  # the CRC of a frame followed by its right CHK is 0
-                        out.append((self._base + pos, frame))
+                    at = base + pos
+                    if at >= searched:  # a candidate not looked at before
+                        searched = at + 1
+                        if end <= n:
+                            valid = not crc_hqx(buf[pos:end], 0xFFFF)
+                        else:
+                            valid = False
+                            heappush(self._waiting, (base + end) << 16 | size)
+                    else:  # looked at before, as a candidate inside an earlier one
+                        while k < nfound and starts[k] < at:
+                            k += 1
+                        valid = k < nfound and starts[k] == at
+                    # Every candidate that could be a complete frame ending inside this one's claimed
+                    # span starts before `stop`; make sure each has been looked at.
+                    stop = (end if end <= n else n + 1) - MIN_FRAME_SIZE
+                    lo = searched - base
+                    if stop > lo:
+                        searched = base + stop
+                        if buf.find(SYNC_BYTE, lo, stop) >= 0:  # usually there is no 0xAA inside
+                            self._look_at(lo, stop)
+                            nfound = len(starts)
+                    # The valid frame that ends first inside the claimed span, if any, gives this
+                    # candidate up, complete or not: the same decision whatever the chunking.
+                    while k < nfound and starts[k] <= at:
+                        k += 1
+                    inner = -1
+                    inner_end = base + end
+                    j = k
+                    while j < nfound and starts[j] + MIN_FRAME_SIZE < inner_end:
+                        if ends[j] < inner_end:
+                            inner, inner_end = starts[j], ends[j]
+                        j += 1
+                    if inner >= 0:
+                        q = inner - base
+                        if not self._lost:
+                            self._error(
+                                out,
+                                pos,
+                                Truncated(
+                                    f"frame cut short after {q - pos} of its {size} bytes (type "
+                                    f"{b1 >> 4}): a complete frame starts at stream offset {inner}"
+                                ),
+                            )
+                        out.append((inner, bytes(buf[q : inner_end - base])))
+                        self.frames += 1
+                        self._lost = False
+                        pos = inner_end - base
+                        continue
+                    if end > n:
+                        if not eof:
+                            break
+                        err = Truncated(f"stream ended inside a frame: {n - pos} of its {size} bytes")
+                    elif valid:
+                        out.append((at, bytes(buf[pos:end])))
                         self.frames += 1
                         self._lost = False
                         pos = end
                         continue
-                    chk = (frame[-2] << 8) | frame[-1]
-                    err = CrcMismatch(
-                        f"CHK 0x{chk:04X} != CRC-CCITT 0x{crc_hqx(frame[:-2], 0xFFFF):04X} of a {size}-byte "
-                        f"frame (type {(b1 >> 4) & 7}): corrupt, or truncated and followed by other bytes"
-                    )
+                    else:
+                        chk = (buf[end - 2] << 8) | buf[end - 1]
+                        err = CrcMismatch(
+                            f"CHK 0x{chk:04X} != CRC-CCITT 0x{crc_hqx(buf[pos : end - 2], 0xFFFF):04X} "
+                            f"of a {size}-byte frame (type {b1 >> 4}): corrupt, or truncated and "
+                            "followed by other bytes"
+                        )
             if not self._lost:
                 self._error(out, pos, err)
             pos += 1  # resync: look for the next 0xAA after this false start
+        self._searched = searched
         del buf[:pos]
         self._base += pos
+        self._forget_before(self._base)
         return out
+
+    def _forget_before(self, offset: int) -> None:
+        if self._found_starts:
+            k = bisect_left(self._found_starts, offset)
+            del self._found_starts[:k]
+            del self._found_ends[:k]
+        waiting = self._waiting
+        if len(waiting) > 2 * len(self._buf) + 64:  # drop queued candidates already consumed
+            waiting[:] = [v for v in waiting if (v >> 16) - (v & 0xFFFF) >= offset]
+            heapify(waiting)
 
     def _error(self, out: list, pos: int, err: C37118Error) -> None:
         err.offset = self._base + pos
@@ -226,8 +363,7 @@ class StreamDecoder:
     def finish(self) -> list[C37118Error]:
         """End of stream: a frame cut short, or CFG-3 fragments never completed, come back as errors.
 
-        (Frames found at the very end behind a false start are dropped here; ``finish_with_offsets`` returns
-        them too.)"""
+        (The reader returns every frame from ``feed`` already, so nothing but errors is left at the end.)"""
         return [item for _, item in self.finish_with_offsets() if isinstance(item, C37118Error)]
 
     def finish_with_offsets(self) -> list[tuple[int, Frame | C37118Error]]:

@@ -148,8 +148,15 @@ class FilterBase:
 
     @property
     def health(self) -> hl.FilterHealth:
+        """A full snapshot (flags, counts, covariance trace; copies): for reports, not for every frame."""
         return hl.snapshot(self.name, self._nis, self.m, self._cov_batch(), self._flags, self._counts,
                            self.single)
+
+    @property
+    def last_nis(self) -> float | np.ndarray:
+        """``health.nis`` without building the snapshot: the last update's NIS (NaN when it was skipped or
+        none has happened in the current cycle); a float for one generator, a copy ``(G,)`` for a batch."""
+        return float(self._nis[0]) if self.single else self._nis.copy()
 
     def predict(self, u: Inputs | Any, dt: float, u_end: Inputs | Any | None = None) -> None:
         """Propagate over ``dt`` seconds with inputs ``u`` held (or linear to ``u_end``)."""

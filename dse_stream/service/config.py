@@ -22,6 +22,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from dse_stream.c37118.aio import parse_host_port
 from dse_stream.estimation.model import STATE_NAMES, WSCC_GENERATORS, MachineParams
 from dse_stream.estimation.registry import FILTERS
 
@@ -242,18 +243,6 @@ class _Checker:
 def _kind_name(kinds: tuple[type, ...]) -> str:
     names = {int: "an integer", float: "a number", str: "a string", bool: "a boolean", list: "an array"}
     return " or ".join(names.get(k, k.__name__) for k in kinds)
-
-
-def parse_host_port(text: str, what: str = "address") -> tuple[str, int]:
-    """``"HOST:PORT"`` (``[v6]:PORT`` for IPv6) -> ``(host, port)``; ValueError saying what is wrong."""
-    match = re.fullmatch(r"\[([^\]]+)\]:(\d+)|([^:\[\]]+):(\d+)", text.strip())
-    if not match:
-        raise ValueError(f"{what} must be HOST:PORT, got {text!r}")
-    host = match.group(1) or match.group(3)
-    port = int(match.group(2) or match.group(4))
-    if not 0 <= port <= 65535:
-        raise ValueError(f"{what} port must be 0..65535, got {port}")
-    return host, port
 
 
 def _finite(v: float) -> bool:

@@ -277,7 +277,7 @@ class _Track:
         self.noise = NoiseSource(noise_model, seed)
         self.filter_seed = seed
         self.filters: dict[str, Any] = {}
-        self.init_buffer: list[Measurement] = []
+        self.init_buffer: list[tuple[Measurement, np.ndarray]] = []  # (measurement, noisy [Pt, Qt])
         self.last_t: float | None = None
         self.last_u: np.ndarray | None = None
         self.sq_sum: dict[str, np.ndarray] = {}
@@ -402,7 +402,7 @@ class Pipeline:
             self.counts.reinitialised += 1
         if not tr.filters:
             if m.valid and not lost:
-                tr.init_buffer.append(m)
+                tr.init_buffer.append((m, z))
                 if len(tr.init_buffer) >= self.config.timing.init_frames:
                     self._initialise(tr)
             return GeneratorFrame(g.name, m, z, [], "initialising")
@@ -454,9 +454,9 @@ class Pipeline:
         return GeneratorFrame(g.name, m, z, estimates, "estimated" if do_update else "predicted")
 
     def _initialise(self, tr: _Track) -> None:
-        ms = tr.init_buffer
-        pt = float(np.mean([m.pt for m in ms]))
-        qt = float(np.mean([m.qt for m in ms]))
+        ms = [m for m, _ in tr.init_buffer]
+        # the filters start from what they are given: the noisy P and Q, never the clean ones
+        pt, qt = np.mean([z for _, z in tr.init_buffer], axis=0)
         vt = float(np.mean([m.vt for m in ms]))
         theta = float(np.angle(np.mean([np.exp(1j * m.theta) for m in ms])))
         machine = tr.bound.spec.machine
@@ -479,10 +479,14 @@ class Pipeline:
 
 
 def _nis(flt: Any) -> float:
-    health = getattr(flt, "health", None)
-    if health is None:
-        return math.nan
-    value = health.get("nis") if isinstance(health, dict) else getattr(health, "nis", math.nan)
+    """The filter's last NIS. ``last_nis`` is cheap; the full ``health`` snapshot (flags, counts, covariance
+    trace, all copied: ~30 us a filter) only serves a filter without it."""
+    value = getattr(flt, "last_nis", None)
+    if value is None:
+        health = getattr(flt, "health", None)
+        if health is None:
+            return math.nan
+        value = health.get("nis") if isinstance(health, dict) else getattr(health, "nis", math.nan)
     try:
         return float(value)
     except (TypeError, ValueError):
