@@ -71,7 +71,7 @@ class FrameReader:
       the very ``feed`` that completes it. A candidate still waiting for the bytes its FRAMESIZE claims is
       given up as soon as a complete valid frame lies inside that claimed span (the bytes before it are one
       ``Truncated`` error at the candidate's offset); a complete candidate is a frame if its CRC is valid and
-      no valid frame lies wholly inside it;
+      no valid frame inside it ends before it does;
     - the output does not depend on how the bytes are chunked: every decision is a function of the stream's
       bytes alone, taken once the bytes it needs have arrived, so feeding byte by byte or all at once gives
       the same frames and errors; ``finish`` therefore returns only errors (a frame behind a false start has

@@ -344,13 +344,14 @@ class Daemon:
         # The sink and metrics threads hold the GIL in turns with the event loop; a short switch interval
         # bounds how long a frame can wait for it (Python's default is 5 ms, a third of the deadline).
         sys.setswitchinterval(SWITCH_INTERVAL_S)
-        took = warm_up()
-        log.info("filters ready (%.2f s to compile or load their kernels)", took)
         try:
+            # outputs first: a port in use is reported at once, not after the kernels have compiled
             self._open_outputs()
+            took = warm_up()
         except BaseException:
             self._close_outputs()  # what did open (the metrics server, a worker) is closed again
             raise
+        log.info("filters ready (%.2f s to compile or load their kernels)", took)
         for src in self.sources:
             pmu = src.endpoint
             src.client = PdcClient(
