@@ -179,9 +179,9 @@ def mse_of(daemon: Daemon, gen: str = "gen2", flt: str = "ukf") -> np.ndarray:
 
 def test_garbage_and_crc_bad_frames_are_counted_and_skipped_never_fatal():
     bad_frames = {70, 90, 110}
-    # Long enough for the decoder to resynchronise: today it can wait for up to ~3 s of bytes after a
-    # corrupt frame whose payload holds a false SYNC announcing a large FRAMESIZE (reported).
-    TOTAL = 420
+    # The reader gives up a false start (a SYNC inside a corrupt payload announcing a large FRAMESIZE) as soon
+    # as a good frame completes behind it, so the good frames are not held back and released as a stale burst.
+    TOTAL = 240
 
     async def script(send: Send, s: Stream) -> None:
         await s.paced(send, 0, 60)
@@ -207,6 +207,7 @@ def test_garbage_and_crc_bad_frames_are_counted_and_skipped_never_fatal():
     assert m["dse_frames_rejected_total"][(("reason", "crc_mismatch"),)] == r["rejected"]["crc_mismatch"]
     assert r["missing"] == len(bad_frames)  # the three lost frames are gaps, predicted across
     assert r["processed"] + r["skipped"] == r["data_frames"] == TOTAL - len(bad_frames)
+    assert r["skipped"] <= 5  # nothing was held back by the reader (it used to release ~170 frames late)
     assert r["filter_errors"] == 0 and np.all(mse_of(d) < [1e-3, 1e-6, 1e-3, 1e-3])
 
 
