@@ -169,6 +169,7 @@ def test_run_command_exits_2_with_the_key_path_on_a_bad_file_before_connecting(t
         (["--duration", "-3"], "> 0"),
         (["--out", "x.txt"], ".csv or .parquet"),
         (["--noise", "loud"], "loud"),
+        (["--grpc", "127.0.0.1:9876"], "not a Rerun gRPC URL"),
     ],
 )
 def test_run_command_rejects_a_bad_flag_with_exit_2(args, needle):
@@ -200,6 +201,7 @@ def test_every_run_option_has_help_text():
         "--noise",
         "--metrics",
         "--rrd",
+        "--grpc",
         "--viewer",
         "--out",
         "--duration",

@@ -140,6 +140,13 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="write the Rerun recording (dashboard data and blueprint) to FILE.rrd",
     )
     p.add_argument(
+        "--grpc",
+        metavar="URL",
+        default=None,
+        help="stream the dashboard to a running Rerun viewer at this gRPC URL (e.g. "
+        "rerun+http://127.0.0.1:9876/proxy, what `rerun` prints when it starts)",
+    )
+    p.add_argument(
         "--viewer",
         action="store_true",
         default=None,
@@ -222,6 +229,11 @@ def build_config(args: argparse.Namespace) -> ServiceConfig:
         out = replace(out, metrics=args.metrics)
     if args.rrd is not None:
         out = replace(out, rrd=args.rrd)
+    if args.grpc is not None:
+        if not args.grpc.startswith(("rerun://", "rerun+http://", "rerun+https://")):
+            reason = f"{args.grpc!r} is not a Rerun gRPC URL (rerun+http://HOST:PORT/proxy)"
+            raise ConfigError([("--grpc", reason)], "command line")
+        out = replace(out, grpc=args.grpc)
     if args.viewer:
         out = replace(out, viewer=True)
     if args.out is not None:
