@@ -21,7 +21,7 @@ from numba import njit
 
 from .base import FilterBase, ModelLike
 from .health import MISSING, OUTLIER, REJECTED, RESET
-from .linalg import all_finite, spd_inverse_logdet
+from .linalg import all_finite, quadratic_form, spd_inverse_logdet
 from .model import GeneratorModel, outputs_rows, propagate_rows, substeps
 from .noise import MeasurementNoise
 
@@ -29,15 +29,22 @@ DEFAULT_MEMBERS = 100
 
 
 @njit(cache=True, error_model="numpy")
+def member_mean(A, g, out):  # pragma: no cover - jitted
+    """``out`` (n,) = the mean over the members of ``A[g]`` (``A`` is (G, N, n))."""
+    N, n = A.shape[1], A.shape[2]
+    for j in range(n):
+        s = 0.0
+        for k in range(N):
+            s += A[g, k, j]
+        out[j] = s / N
+
+
+@njit(cache=True, error_model="numpy")
 def ensemble_stats(E, mean, cov):  # pragma: no cover - jitted
     """Sample mean (G, n) and covariance (G, n, n) (divisor N - 1) of the ensembles ``E`` (G, N, n)."""
     G, N, n = E.shape
     for g in range(G):
-        for j in range(n):
-            s = 0.0
-            for k in range(N):
-                s += E[g, k, j]
-            mean[g, j] = s / N
+        member_mean(E, g, mean[g])
         for i in range(n):
             for j in range(i + 1):
                 s = 0.0
@@ -66,19 +73,11 @@ def forecast_noise(E, W, LQ, sq, inflation, mean, good, bad):  # pragma: no cove
                         s += LQ[g, i, j] * W[g, k, j]
                     E[g, k, i] += sq * s
         if inflation != 1.0:
-            for j in range(n):
-                s = 0.0
-                for k in range(N):
-                    s += E[g, k, j]
-                xbar[j] = s / N
+            member_mean(E, g, xbar)
             for k in range(N):
                 for j in range(n):
                     E[g, k, j] = xbar[j] + inflation * (E[g, k, j] - xbar[j])
-        for j in range(n):
-            s = 0.0
-            for k in range(N):
-                s += E[g, k, j]
-            mean[g, j] = s / N
+        member_mean(E, g, mean[g])
         bad[g] = not all_finite(mean[g])
         if not bad[g]:
             good[g] = mean[g]
@@ -110,11 +109,7 @@ def enkf_analysis(E, Zs, Z, V, LR, R, noise_mean, gate, threshold, nis, mean, go
         nis[g] = np.nan
         _analysis_one(E, Zs, Z, V, LR, R, noise_mean, gate, threshold, nis, status, g, transform,
                       xbar, zbar, Pxz, S, Sinv, L, K, nu, v)
-        for j in range(n):
-            s = 0.0
-            for k in range(N):
-                s += E[g, k, j]
-            mean[g, j] = s / N
+        member_mean(E, g, mean[g])
         bad[g] = not all_finite(mean[g])
         if not bad[g]:
             good[g] = mean[g]
@@ -131,16 +126,8 @@ def _analysis_one(E, Zs, Z, V, LR, R, noise_mean, gate, threshold, nis, status, 
     if not all_finite(Zs[g]):
         status[g] |= MISSING | RESET
         return
-    for j in range(n):
-        s = 0.0
-        for k in range(N):
-            s += E[g, k, j]
-        xbar[j] = s / N
-    for j in range(m):
-        s = 0.0
-        for k in range(N):
-            s += Zs[g, k, j]
-        zbar[j] = s / N
+    member_mean(E, g, xbar)
+    member_mean(Zs, g, zbar)
     for i in range(n):
         for j in range(m):
             s = 0.0
@@ -159,10 +146,7 @@ def _analysis_one(E, Zs, Z, V, LR, R, noise_mean, gate, threshold, nis, status, 
         return
     for i in range(m):
         nu[i] = Z[g, i] - zbar[i] - noise_mean[g, i]
-    q = 0.0
-    for i in range(m):
-        for j in range(m):
-            q += nu[i] * Sinv[i, j] * nu[j]
+    q = quadratic_form(nu, Sinv)
     nis[g] = q
     if q > threshold:
         status[g] |= OUTLIER

@@ -48,6 +48,17 @@ def all_finite(a):  # pragma: no cover - jitted
 
 
 @njit(cache=True, error_model="numpy")
+def quadratic_form(v, A):  # pragma: no cover - jitted
+    """``v^T A v`` for ``v`` (m,) and ``A`` (m, m): the NIS of an innovation with ``A = S^-1``."""
+    m = v.shape[0]
+    q = 0.0
+    for i in range(m):
+        for j in range(m):
+            q += v[i] * A[i, j] * v[j]
+    return q
+
+
+@njit(cache=True, error_model="numpy")
 def symmetrize(P):  # pragma: no cover - jitted
     n = P.shape[0]
     for i in range(n):

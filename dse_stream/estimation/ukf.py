@@ -25,7 +25,7 @@ from numba import njit
 
 from .base import FilterBase, ModelLike
 from .health import MISSING, OUTLIER, RECOVERED, REJECTED, RESET
-from .linalg import all_finite, robust_cholesky, spd_inverse_logdet, symmetrize
+from .linalg import all_finite, quadratic_form, robust_cholesky, spd_inverse_logdet, symmetrize
 from .model import GeneratorModel, outputs_rows, propagate_rows, substeps
 
 _LOG_2PI = math.log(2.0 * math.pi)
@@ -168,10 +168,7 @@ def ut_update(X, Zs, mean, cov, Z, Rk, muk, logw, Wm, Wc, gate, threshold, huber
         if st == 2:
             status[g] |= MISSING | RESET
             continue
-        q = 0.0
-        for i in range(m):
-            for j in range(m):
-                q += nu[i] * Sinv[i, j] * nu[j]
+        q = quadratic_form(nu, Sinv)
         nis[g] = q
         if q > threshold:
             status[g] |= OUTLIER
