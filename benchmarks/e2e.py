@@ -118,6 +118,26 @@ def run_daemon(ports: list[int], cfg_text: str, seconds: float, work: Path, tag:
     raise SystemExit(f"daemon {tag} exited {proc.returncode} without a report:\n{text[-2000:]}")
 
 
+def load_row(report: dict, generators: int) -> dict:
+    """One row of the scale tables from a daemon's final report."""
+    return {
+        "generators": generators,
+        "frames": report["processed"],
+        "skipped": report["skipped"],
+        "median_ms": report["processing_median_ms"],
+        "p99_ms": report["processing_p99_ms"],
+        "max_ms": report["processing_max_ms"],
+        "misses": report["deadline_misses"],
+    }
+
+
+def describe(row: dict) -> str:
+    return (
+        f"{row['generators']:3d} generators: median {row['median_ms']:.2f} ms  p99 {row['p99_ms']:.2f} ms  "
+        f"misses {row['misses']}/{row['frames']}  skipped {row['skipped']}"
+    )
+
+
 def pipeline_alone(frames: int) -> dict:
     """The peers: the same configuration's pipeline on synthetic steady-state frames, in-process, no I/O;
     once back to back (hot caches) and once paced at 60 frames/s like the stream (idle between frames)."""
@@ -232,22 +252,9 @@ def main(argv: list[str] | None = None) -> int:
                     for proc, _ in extra:
                         proc.terminate()
                         proc.wait(10)
-                row = {
-                    "pmus": n,
-                    "generators": 3 * n,
-                    "frames": r["processed"],
-                    "skipped": r["skipped"],
-                    "median_ms": r["processing_median_ms"],
-                    "p99_ms": r["processing_p99_ms"],
-                    "max_ms": r["processing_max_ms"],
-                    "misses": r["deadline_misses"],
-                }
+                row = {"pmus": n, **load_row(r, 3 * n)}
                 streams.append(row)
-                print(
-                    f"  {n} PMU stream(s), {row['generators']:3d} generators: "
-                    f"median {row['median_ms']:.2f} ms  p99 {row['p99_ms']:.2f} ms  "
-                    f"misses {row['misses']}/{row['frames']}  skipped {row['skipped']}"
-                )
+                print(f"  {n} PMU stream(s), {describe(row)}")
             ok = [r["generators"] for r in streams if r["p99_ms"] <= DEADLINE * 1e3]
             out["several_pmus"] = streams
             out["max_generators_within_deadline_several_pmus"] = max(ok) if ok else 0
@@ -260,21 +267,9 @@ def main(argv: list[str] | None = None) -> int:
             for g in levels:
                 gens = [(f"g{k}_{i}", k) for i in range(max(1, g // 3)) for k in (1, 2, 3)][:g]
                 r = run_daemon([port], config_toml(gens), args.scale_seconds, work, f"scale{g}")
-                row = {
-                    "generators": len(gens),
-                    "frames": r["processed"],
-                    "skipped": r["skipped"],
-                    "median_ms": r["processing_median_ms"],
-                    "p99_ms": r["processing_p99_ms"],
-                    "max_ms": r["processing_max_ms"],
-                    "misses": r["deadline_misses"],
-                }
+                row = load_row(r, len(gens))
                 scale.append(row)
-                print(
-                    f"  {row['generators']:3d} generators: median {row['median_ms']:.2f} ms  p99 "
-                    f"{row['p99_ms']:.2f} ms  misses {row['misses']}/{row['frames']}  "
-                    f"skipped {row['skipped']}"
-                )
+                print(f"  {describe(row)}")
             within = [r["generators"] for r in scale if r["p99_ms"] <= DEADLINE * 1e3]
             out["scale"] = scale
             out["max_generators_within_deadline_one_stream"] = max(within) if within else 0
