@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit
 
 from .base import FilterBase, ModelLike
-from .health import MISSING, OUTLIER, REJECTED, RESET
+from .health import MISSING, REJECTED, RESET, innovation_flags
 from .linalg import all_finite, quadratic_form, spd_inverse_logdet
 from .model import GeneratorModel, outputs_rows, propagate_rows, substeps
 from .noise import MeasurementNoise
@@ -148,10 +148,9 @@ def _analysis_one(E, Zs, Z, V, LR, R, noise_mean, gate, threshold, nis, status, 
         nu[i] = Z[g, i] - zbar[i] - noise_mean[g, i]
     q = quadratic_form(nu, Sinv)
     nis[g] = q
-    if q > threshold:
-        status[g] |= OUTLIER
-    if q > gate:
-        status[g] |= REJECTED
+    flags = innovation_flags(q, threshold, gate)
+    status[g] |= flags
+    if flags & REJECTED:
         return
     for i in range(n):
         for j in range(m):

@@ -36,6 +36,17 @@ _N_FLAGS = len(FLAG_NAMES)
 
 
 @njit(cache=True, error_model="numpy")
+def innovation_flags(q, threshold, gate):  # pragma: no cover - jitted
+    """Status bits for an innovation of NIS ``q``: OUTLIER above ``threshold``, REJECTED above ``gate``."""
+    flags = 0
+    if q > threshold:
+        flags |= OUTLIER
+    if q > gate:
+        flags |= REJECTED
+    return flags
+
+
+@njit(cache=True, error_model="numpy")
 def tally(status, flags, counts, is_update):  # pragma: no cover - jitted
     """OR ``status`` (G,) into the cycle ``flags`` (G,) and count each set bit into ``counts`` (G, 9)."""
     for g in range(status.shape[0]):

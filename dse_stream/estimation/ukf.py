@@ -24,7 +24,7 @@ import numpy as np
 from numba import njit
 
 from .base import FilterBase, ModelLike
-from .health import MISSING, OUTLIER, RECOVERED, REJECTED, RESET
+from .health import MISSING, RECOVERED, REJECTED, RESET, innovation_flags
 from .linalg import all_finite, quadratic_form, robust_cholesky, spd_inverse_logdet, symmetrize
 from .model import GeneratorModel, outputs_rows, propagate_rows, substeps
 
@@ -170,10 +170,9 @@ def ut_update(X, Zs, mean, cov, Z, Rk, muk, logw, Wm, Wc, gate, threshold, huber
             continue
         q = quadratic_form(nu, Sinv)
         nis[g] = q
-        if q > threshold:
-            status[g] |= OUTLIER
-        if q > gate:
-            status[g] |= REJECTED
+        flags = innovation_flags(q, threshold, gate)
+        status[g] |= flags
+        if flags & REJECTED:
             continue
         # one Kalman update per component
         for c in range(K):
