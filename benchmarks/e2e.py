@@ -208,6 +208,7 @@ def main(argv: list[str] | None = None) -> int:
                 "age_median_ms",
                 "age_p99_ms",
                 "age_max_ms",
+                *(f"{stage}_{q}_ms" for stage in ("queue", "estimate", "publish") for q in ("median", "p99")),
             )
             out["one_generator"] = {k: one[k] for k in keys}
             out["one_generator"].update(
@@ -226,6 +227,14 @@ def main(argv: list[str] | None = None) -> int:
             print(
                 f"  data age: median {o['age_median_ms']:.3f} ms  p99 {o['age_p99_ms']:.3f} ms  max "
                 f"{o['age_max_ms']:.3f} ms"
+            )
+            print(
+                "  stages (median / p99 ms): "
+                + ", ".join(
+                    f"{stage} {o[f'{stage}_median_ms']:.3f} / {o[f'{stage}_p99_ms']:.3f}"
+                    for stage in ("queue", "estimate", "publish")
+                )
+                + "  (queue = socket read, decode, event-loop hand-off)"
             )
             print(f"  deadline misses {o['deadline_misses']} ({o['miss_ratio']:.2%}), skipped {o['skipped']}")
             for label, peer in alone.items():

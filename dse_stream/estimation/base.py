@@ -7,6 +7,9 @@ Input timing (the contract with the daemon and the reproduction): a frame at tim
   longer than ``max_step``); the inputs are held at ``u`` or, when ``u_end`` is given, move linearly from
   ``u`` to ``u_end`` (theta along the shorter arc).
 - ``update(z, u)`` corrects with ``z_k``, evaluating ``h`` at the same frame's ``Vt, theta``.
+- ``advance(u_from, u_to, dt, z, steps)`` is everything one frame asks, in one compiled call for the generator
+  model: ``steps`` predictions of ``dt / steps`` seconds each with the inputs linear from ``u_from`` to
+  ``u_to``, then (``z`` given) the update at ``u_to``. ``predict`` and ``update`` are its two halves.
 - ``step(z, u, dt)`` is the usual pair: predict from the previous frame's inputs to this frame's
   (``inputs="linear"``, default) or holding the previous frame's (``inputs="hold"``), then update. ``dt``
   is the difference of the two frames' timestamps; when frames are lost it is simply longer.
@@ -21,9 +24,11 @@ from collections.abc import Sequence
 from typing import Any, Protocol
 
 import numpy as np
+from numba import njit
 from scipy.stats import chi2
 
 from . import health as hl
+from .health import BAD_INPUT
 from .model import DEFAULT_MAX_STEP, GeneratorModel, Inputs, MachineParams
 
 DEFAULT_DT_NOMINAL = 1.0 / 60.0
@@ -87,6 +92,66 @@ def _batch_matrix(name: str, a: Any, G: int, n: int) -> np.ndarray:
     return out
 
 
+@njit(cache=True, error_model="numpy")
+def input_segment(U0, U1, s, steps, angle, Ua, Ub):  # pragma: no cover - jitted
+    """Inputs at the ends of prediction step ``s`` of ``steps``: ``Ua``, ``Ub`` (G, k) on the line from ``U0``
+    to ``U1`` (column ``angle``, when >= 0, along the shorter arc). One step copies ``U0`` and ``U1``."""
+    G, k = U0.shape
+    fa = s / steps
+    fb = (s + 1.0) / steps
+    for g in range(G):
+        for j in range(k):
+            d = U1[g, j] - U0[g, j]
+            if j == angle:
+                d = (d + np.pi) % (2.0 * np.pi) - np.pi
+            if steps == 1:
+                Ua[g, j] = U0[g, j]
+                Ub[g, j] = U1[g, j]
+            else:
+                Ua[g, j] = U0[g, j] + fa * d
+                Ub[g, j] = U0[g, j] + fb * d
+
+
+@njit(cache=True, error_model="numpy")
+def check_inputs(U, u_last, status, Z):  # pragma: no cover - jitted
+    """``BAD_INPUT`` for each generator with a non-finite input in ``U`` (G, k); a finite row becomes the last
+    finite ``u_last``. For a prediction (``Z`` empty) the bad entries are replaced by the last finite ones
+    (zeros before any); for an update the generator's measurement row ``Z[g]`` becomes NaN (no ``h``)."""
+    G, k = U.shape
+    for g in range(G):
+        ok = True
+        for j in range(k):
+            if not np.isfinite(U[g, j]):
+                ok = False
+        if ok:
+            for j in range(k):
+                u_last[g, j] = U[g, j]
+            continue
+        status[g] |= BAD_INPUT
+        if Z.shape[0] == 0:
+            for j in range(k):
+                if not np.isfinite(U[g, j]):
+                    U[g, j] = u_last[g, j]
+        else:
+            Z[g, :] = np.nan
+
+
+@njit(cache=True, error_model="numpy")
+def begin_predict(U0, U1, s, steps, angle, Ua, Ub, u_last, status):  # pragma: no cover - jitted
+    """Status cleared, the step's inputs ``Ua``, ``Ub`` interpolated and checked (see the two above)."""
+    status[:] = 0
+    input_segment(U0, U1, s, steps, angle, Ua, Ub)
+    no_z = np.empty((0, 0))
+    check_inputs(Ua, u_last, status, no_z)
+    check_inputs(Ub, u_last, status, no_z)
+
+
+@njit(cache=True, error_model="numpy")
+def begin_update(U, u_last, Z, status):  # pragma: no cover - jitted
+    status[:] = 0
+    check_inputs(U, u_last, status, Z)
+
+
 class FilterBase:
     """Shared machinery; subclasses implement ``_predict(U0, U1, dt, qscale)`` and ``_update(Z, U)``.
 
@@ -131,9 +196,15 @@ class FilterBase:
         self._nis = np.full(G, np.nan)
         self._flags = np.zeros(G, dtype=np.int64)
         self._counts = np.zeros((G, len(hl.COUNT_NAMES)), dtype=np.int64)
-        self._cycle_open = False
-        self._u_last: np.ndarray | None = None  # last finite inputs (G, k), for BAD_INPUT and step()
-        self._u_prev: np.ndarray | None = None  # the previous step()'s inputs
+        self._cycle = np.zeros(1, dtype=np.int64)  # 1 while a cycle (predict* update) is open
+        self._status = np.zeros(G, dtype=np.int64)  # the bits of the call in progress
+        k = getattr(self.model, "n_inputs", 4) if getattr(self.model, "uses_inputs", True) else 1
+        self._angle = getattr(self.model, "angle_input", -1)  # the input interpolated on the shorter arc
+        self._U0, self._U1 = np.zeros((G, k)), np.zeros((G, k))  # advance()'s inputs, as given
+        self._Ua, self._Ub = np.zeros((G, k)), np.zeros((G, k))  # one prediction step's, checked
+        self._u_last = np.zeros((G, k))  # last finite inputs per generator (replace non-finite ones)
+        self._Z = np.full((G, m), np.nan)
+        self._u_prev: Any = None  # the previous step()'s inputs
 
     # -- public interface ---------------------------------------------------------------------------
     @property
@@ -145,6 +216,11 @@ class FilterBase:
     def cov(self) -> np.ndarray:
         """State covariance, ``(n, n)`` or ``(G, n, n)``."""
         raise NotImplementedError
+
+    @property
+    def variance(self) -> np.ndarray:
+        """The covariance diagonal, ``(n,)`` or ``(G, n)`` (a copy)."""
+        return self._out(np.diagonal(self._cov_batch(), axis1=-2, axis2=-1))
 
     @property
     def health(self) -> hl.FilterHealth:
@@ -160,34 +236,35 @@ class FilterBase:
 
     def predict(self, u: Inputs | Any, dt: float, u_end: Inputs | Any | None = None) -> None:
         """Propagate over ``dt`` seconds with inputs ``u`` held (or linear to ``u_end``)."""
-        self._open_cycle(from_update=False)
-        status = np.zeros(self.G, dtype=np.int64)
-        U0 = self._inputs(u, status)
-        U1 = U0 if u_end is None else self._inputs(u_end, status)
-        dt = float(dt)
-        if not (math.isfinite(dt) and dt > 0.0) or dt > self.max_gap:
-            status |= hl.BAD_DT
-            if math.isfinite(dt) and dt > self.max_gap:
-                self._reset_cov()
-        else:
-            self._predict(U0, U1, dt, dt / self.dt_nominal, status)
-        hl.tally(status, self._flags, self._counts, False)
+        self.advance(u, u if u_end is None else u_end, dt)
 
     def update(self, z: Any, u: Inputs | Any) -> None:
         """Correct with ``z = [Pt, Qt]`` (``(m,)`` or ``(G, m)``, NaN = missing) at inputs ``u``."""
-        self._open_cycle(from_update=True)
-        status = np.zeros(self.G, dtype=np.int64)
-        U = self._inputs(u, status, for_update=True)
-        z = np.asarray(z, dtype=float)
-        if z.shape[-1:] != (self.m,) or z.ndim > 2 or (z.ndim == 2 and z.shape[0] not in (1, self.G)):
-            raise ValueError(f"z must have shape ({self.m},) or ({self.G}, {self.m}); got {z.shape}")
-        Z = np.empty((self.G, self.m))
-        Z[:] = z
-        if status.any():  # no finite Vt/theta for h: this update is predict-only
-            Z[(status & hl.BAD_INPUT) != 0] = np.nan
-        self._update(Z, U, status)
-        hl.tally(status, self._flags, self._counts, True)
-        self._cycle_open = False
+        self.advance(u, u, 0.0, z, steps=0)
+
+    def advance(self, u_from: Inputs | Any, u_to: Inputs | Any, dt: float, z: Any | None = None,
+                steps: int = 1) -> None:
+        """One frame's work: ``steps`` predictions of ``dt / steps`` seconds each, the inputs moving linearly
+        from ``u_from`` to ``u_to`` (theta along the shorter arc), then, when ``z`` is given, the update
+        with ``z`` at ``u_to``. ``steps > 1`` predicts across missing frames; ``steps = 0`` only updates.
+
+        With the generator model this is one compiled call (input checks and health bookkeeping
+        included): a frame that arrives after an idle wait pays for every separate call and array it
+        touches, far more than the arithmetic.
+        """
+        if steps != int(steps) or steps < 0:
+            raise ValueError(f"steps must be an integer >= 0, got {steps!r}")
+        steps = int(steps)
+        self._load_inputs(self._U0, u_from)
+        self._load_inputs(self._U1, u_to)
+        if z is not None:
+            self._load_z(z)
+        h = float(dt) / steps if steps else 0.0
+        if steps and not 0.0 < h <= self.max_gap:  # also NaN and inf
+            self._skip_predictions(h, steps)
+            steps = 0
+        if steps or z is not None:
+            self._run(h, steps, z is not None)
 
     def step(self, z: Any, u: Inputs | Any, dt: float, inputs: str = "linear") -> None:
         """``predict`` from the previous ``step``'s inputs to ``u`` over ``dt``, then ``update(z, u)``.
@@ -198,8 +275,11 @@ class FilterBase:
         if inputs not in ("linear", "hold"):
             raise ValueError(f"inputs must be 'linear' or 'hold', got {inputs!r}")
         prev = self._u_prev if self._u_prev is not None else u
-        self.predict(prev, dt, u_end=u if inputs == "linear" else None)
-        self.update(z, u)
+        if inputs == "linear":
+            self.advance(prev, u, dt, z)
+        else:
+            self.predict(prev, dt)
+            self.update(z, u)
         self._u_prev = u
 
     def reset(self, x0: Any | None = None, P0: Any | None = None) -> None:
@@ -216,25 +296,19 @@ class FilterBase:
     def _out(self, a: np.ndarray) -> np.ndarray:
         return a[0].copy() if self.single else a.copy()
 
-    def _open_cycle(self, from_update: bool) -> None:
-        # a cycle is predict* update; the bits are cleared when a new one starts
-        if not self._cycle_open:
-            self._flags[:] = 0
-            self._nis[:] = np.nan
-        self._cycle_open = True
-
-    def _inputs(self, u: Any, status: np.ndarray, for_update: bool = False) -> np.ndarray:
-        """Inputs as a ``(G, k)`` float array; non-finite entries replaced by the last finite ones."""
+    def _load_inputs(self, buf: np.ndarray, u: Any) -> None:
+        """Write ``u`` into ``buf`` (G, k); finiteness is checked later, per generator, in the kernels."""
         if not getattr(self.model, "uses_inputs", True):
-            return np.zeros((self.G, 1))
+            return  # buf stays zeros
         if u is None:
             raise ValueError("inputs u = (Tm, Efd, Vt, theta) are required")
-        k = getattr(self.model, "n_inputs", 4)
-        if self.G == 1 and len(u) == k and all(isinstance(a, float) for a in u):  # one generator, floats
-            if math.isfinite(sum(u)):
-                U = np.array((u,))
-                self._u_last = U
-                return U
+        k = buf.shape[1]
+        if self.G == 1 and len(u) == k:
+            try:  # the usual case: k numbers for one generator
+                buf[0] = u
+                return
+            except (ValueError, TypeError):
+                pass
         try:
             if len(u) != k:
                 raise ValueError
@@ -244,23 +318,43 @@ class FilterBase:
                 arr = np.stack(np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in u)))
             if arr.ndim > 2:
                 raise ValueError
-            U = np.array(np.broadcast_to(arr.T if arr.ndim == 2 else arr, (self.G, k)))
+            buf[:] = np.broadcast_to(arr.T if arr.ndim == 2 else arr, (self.G, k))
         except (ValueError, TypeError):
             raise ValueError(f"inputs u must be {k} values (Tm, Efd, Vt, theta), each a scalar or of shape "
                              f"({self.G},)") from None
-        if not math.isfinite(U.sum()):
-            bad = ~np.isfinite(U)
-            rows = bad.any(axis=1)
-            status[rows] |= hl.BAD_INPUT
-            if for_update:
-                return U
-            if self._u_last is not None:
-                U[bad] = self._u_last[bad]
-            else:
-                U[bad] = 0.0  # nothing finite seen yet: propagate with zeros rather than NaN
-            return U
-        self._u_last = U
-        return U
+
+    def _load_z(self, z: Any) -> None:
+        z = np.asarray(z, dtype=float)
+        if z.shape[-1:] != (self.m,) or z.ndim > 2 or (z.ndim == 2 and z.shape[0] not in (1, self.G)):
+            raise ValueError(f"z must have shape ({self.m},) or ({self.G}, {self.m}); got {z.shape}")
+        self._Z[:] = z
+
+    def _skip_predictions(self, h: float, steps: int) -> None:
+        """``steps`` predictions of an unusable length ``h``: ``BAD_DT``; longer than ``max_gap``, the
+        covariance restarts from ``P0`` (the mean is kept)."""
+        if math.isfinite(h) and h > self.max_gap:
+            self._reset_cov()
+        status = self._status
+        for _ in range(steps):
+            hl.open_cycle(self._flags, self._nis, self._cycle)
+            status[:] = hl.BAD_DT
+            hl.tally(status, self._flags, self._counts, False)
+
+    def _run(self, h: float, steps: int, do_update: bool) -> None:
+        """``steps`` predictions of ``h`` seconds, then the update if ``do_update``, from the loaded inputs
+        ``_U0``, ``_U1`` and measurement ``_Z``. This generic form composes ``_predict`` and ``_update``; the
+        filters override it with one compiled call when the model is the generator model."""
+        status, angle = self._status, self._angle
+        hl.open_cycle(self._flags, self._nis, self._cycle)
+        for s in range(steps):
+            begin_predict(self._U0, self._U1, s, steps, angle, self._Ua, self._Ub, self._u_last, status)
+            self._predict(self._Ua, self._Ub, h, h / self.dt_nominal, status)
+            hl.tally(status, self._flags, self._counts, False)
+        if do_update:
+            begin_update(self._U1, self._u_last, self._Z, status)
+            self._update(self._Z, self._U1, status)
+            hl.tally(status, self._flags, self._counts, True)
+            self._cycle[0] = 0
 
     def _cov_batch(self) -> np.ndarray:
         raise NotImplementedError

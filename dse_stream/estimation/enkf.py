@@ -19,10 +19,10 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from .base import FilterBase, ModelLike
-from .health import MISSING, REJECTED, RESET, innovation_flags
+from .base import FilterBase, ModelLike, begin_predict, begin_update
+from .health import MISSING, REJECTED, RESET, innovation_flags, open_cycle, tally
 from .linalg import all_finite, quadratic_form, spd_inverse_logdet
-from .model import GeneratorModel, outputs_rows, propagate_rows, substeps
+from .model import ANGLE_INPUT, GeneratorModel, outputs_rows, propagate_rows, substeps
 from .noise import MeasurementNoise
 
 DEFAULT_MEMBERS = 100
@@ -177,6 +177,46 @@ def _analysis_one(E, Zs, Z, V, LR, R, noise_mean, gate, threshold, nis, status, 
             E[g, k, i] += s
 
 
+@njit(cache=True, error_model="numpy")
+def place_members(E, centre, root, eps):  # pragma: no cover - jitted
+    """``E[g, k] = centre[g] + root[g] @ eps[g, k]``: members (G, N, n) of ``N(centre, root root^T)`` from
+    standard normals ``eps`` (G, N, n)."""
+    G, N, n = E.shape
+    for g in range(G):
+        for k in range(N):
+            for i in range(n):
+                s = centre[g, i]
+                for j in range(n):
+                    s += root[g, i, j] * eps[g, k, j]
+                E[g, k, i] = s
+
+
+@njit(cache=True, error_model="numpy")
+def fill_normals(A, rng):  # pragma: no cover - jitted
+    """``A`` filled with standard normals from ``rng``, in C order: the numbers ``rng.standard_normal(out=A)``
+    gives."""
+    flat = A.reshape(A.size)
+    for i in range(flat.size):
+        flat[i] = rng.standard_normal()
+
+
+@njit(cache=True, error_model="numpy")
+def redraw_bad(E, bad, good, root, rng, mean, status):  # pragma: no cover - jitted
+    """Each generator ``g`` with ``bad[g]``: a new ensemble around ``good[g]`` from ``root`` (``P0``),
+    ``RESET``, and its new ``mean[g]`` becomes ``good[g]``. The draws are those of
+    ``EnsembleKalmanFilter._repair``."""
+    G, N, n = E.shape
+    eps = np.empty((1, N, n))
+    for g in range(G):
+        if not bad[g]:
+            continue
+        fill_normals(eps, rng)
+        place_members(E[g:g + 1], good[g:g + 1], root[g:g + 1], eps)
+        member_mean(E, g, mean[g])
+        good[g] = mean[g]
+        status[g] |= RESET
+
+
 def _matrix_root(A: np.ndarray) -> np.ndarray:
     """``L`` with ``L L^T = A`` for each PSD matrix in ``A`` (G, n, n): Cholesky, else the eigen root."""
     try:
@@ -203,6 +243,34 @@ def analysis_generator(E, Zs, U, prm, paper_form, Z, V, LR, R, noise_mean, gate,
     G, N, n = E.shape
     outputs_rows(E.reshape((G * N, n)), U, prm, N, paper_form, Zs.reshape((G * N, Zs.shape[2])))
     enkf_analysis(E, Zs, Z, V, LR, R, noise_mean, gate, threshold, nis, mean, good, bad, status)
+
+
+@njit(cache=True, error_model="numpy")
+def enkf_run(E, Zs, W, V, rng, U0, U1, Ua, Ub, u_last, prm, paper_form, max_step, h, steps, dt_nominal, LQ,
+             inflation, Z, do_update, LR, R, noise_mean, gate, threshold, P0root, nis, mean, cov, good, bad,
+             flags, counts, cycle, status):  # pragma: no cover - jitted
+    """``FilterBase.advance`` for the generator model, one seeded generator and Gaussian perturbations, in
+    one call; draws in the order of the separate ``predict`` and ``update``. Ends with the sample ``cov``."""
+    open_cycle(flags, nis, cycle)
+    nsub = substeps(h, max_step)
+    add_noise = LQ.shape[0] > 0
+    for s in range(steps):
+        begin_predict(U0, U1, s, steps, ANGLE_INPUT, Ua, Ub, u_last, status)
+        if add_noise:
+            fill_normals(W, rng)
+        forecast_generator(E, Ua, Ub, prm, h, nsub, paper_form, W, LQ, np.sqrt(h / dt_nominal), inflation,
+                           mean, good, bad)
+        redraw_bad(E, bad, good, P0root, rng, mean, status)
+        tally(status, flags, counts, False)
+    if do_update:
+        begin_update(U1, u_last, Z, status)
+        fill_normals(V, rng)
+        analysis_generator(E, Zs, U1, prm, paper_form, Z, V, LR, R, noise_mean, gate, threshold, nis, mean,
+                           good, bad, status)
+        redraw_bad(E, bad, good, P0root, rng, mean, status)
+        tally(status, flags, counts, True)
+        cycle[0] = 0
+    ensemble_stats(E, mean, cov)
 
 
 class EnsembleKalmanFilter(FilterBase):
@@ -263,7 +331,9 @@ class EnsembleKalmanFilter(FilterBase):
         self._V = np.empty((self.G, self.members, self.m))
         self._bad = np.zeros(self.G, dtype=np.bool_)
         self._Zs = np.empty((self.G, self.members, self.m))
-        self._fused = isinstance(self.model, GeneratorModel)  # one kernel call per predict / update
+        self._fused = isinstance(self.model, GeneratorModel)  # compiled model calls
+        # advance() in one call: the generator model, one seeded generator, Gaussian perturbations
+        self._fused_run = self._fused and self._rngs is None and perturbation == "gaussian"
         self._restart()
 
     @property
@@ -296,40 +366,51 @@ class EnsembleKalmanFilter(FilterBase):
         idx = range(self.G) if rows is None else np.flatnonzero(rows)
         return np.stack([self._rngs[g].standard_normal(tail) for g in idx])
 
-    def _draw(self, mean: np.ndarray, cov: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
-        """Members ``(G', N, n)`` drawn from ``N(mean (G', n), cov (G', n, n))``."""
-        w, V = np.linalg.eigh(cov)
-        root = V * np.sqrt(np.clip(w, 0.0, None))[..., None, :]
+    def _draw(self, centre: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+        """Members ``(G', N, n)`` drawn from ``N(centre (G', n), P0)`` (of the generators ``rows``)."""
+        root = self._P0root if rows is None else self._P0root[rows]
         eps = self._normals((self.members, self.n), rows)
-        return mean[:, None, :] + eps @ np.swapaxes(root, -1, -2)
+        E = np.empty_like(eps)
+        place_members(E, centre, root, eps)
+        return E
 
     def _restart(self) -> None:
-        self._E = self._draw(self._x0, self._P0)
+        w, V = np.linalg.eigh(self._P0)
+        self._P0root = np.ascontiguousarray(V * np.sqrt(np.clip(w, 0.0, None))[..., None, :])
+        self._E = self._draw(self._x0)
         ensemble_stats(self._E, self._mean, self._cov)
         self._cov_valid = True
 
     def _reset_cov(self) -> None:
-        self._E = self._draw(self._mean, self._P0)
+        self._E = self._draw(self._mean)
         ensemble_stats(self._E, self._mean, self._cov)
         self._cov_valid = True
 
     def _repair(self, bad: np.ndarray, status: np.ndarray) -> None:
         """Redraw the ensembles of the generators ``bad`` (G,) around their last good mean from ``P0``."""
-        self._E[bad] = self._draw(self._good[bad], self._P0[bad], bad)
+        self._E[bad] = self._draw(self._good[bad], bad)
         status[bad] |= RESET
+
+    def _run(self, h: float, steps: int, do_update: bool) -> None:
+        if not self._fused_run:
+            super()._run(h, steps, do_update)
+            return
+        mdl = self.model
+        W, LQ = (self._W, self._LQ) if self._LQ is not None else (self._empty, self._empty)
+        enkf_run(self._E, self._Zs, W, self._V, self.rng, self._U0, self._U1, self._Ua, self._Ub,
+                 self._u_last, mdl.prm, mdl.paper_form, mdl.max_step, h, steps, self.dt_nominal, LQ,
+                 self.inflation, self._Z, do_update, self._LR, self._R, self._noise_mean, self.gate,
+                 self.outlier_threshold, self._P0root, self._nis, self._mean, self._cov, self._good,
+                 self._bad, self._flags, self._counts, self._cycle, self._status)
+        self._cov_valid = True
 
     def _predict(self, U0: np.ndarray, U1: np.ndarray, dt: float, qscale: float, status: np.ndarray) -> None:
         if self._LQ is not None:
             W, LQ = self._normals(self._E.shape[1:], out=self._W), self._LQ
         else:
             W = LQ = self._empty
-        if self._fused:
-            mdl = self.model
-            forecast_generator(self._E, U0, U1, mdl.prm, dt, substeps(dt, mdl.max_step), mdl.paper_form, W,
-                               LQ, np.sqrt(qscale), self.inflation, self._mean, self._good, self._bad)
-        else:
-            self._E = np.ascontiguousarray(self.model.propagate(self._E, U0, U1, dt))
-            forecast_noise(self._E, W, LQ, np.sqrt(qscale), self.inflation, self._mean, self._good, self._bad)
+        self._E = np.ascontiguousarray(self.model.propagate(self._E, U0, U1, dt))
+        forecast_noise(self._E, W, LQ, np.sqrt(qscale), self.inflation, self._mean, self._good, self._bad)
         self._after(status)
 
     def _update(self, Z: np.ndarray, U: np.ndarray, status: np.ndarray) -> None:

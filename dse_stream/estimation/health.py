@@ -47,6 +47,16 @@ def innovation_flags(q, threshold, gate):  # pragma: no cover - jitted
 
 
 @njit(cache=True, error_model="numpy")
+def open_cycle(flags, nis, cycle):  # pragma: no cover - jitted
+    """Start a cycle unless one is open (``cycle[0] == 1``): the previous cycle's ``flags`` and ``nis`` (G,)
+    are cleared. The update that ends a cycle sets ``cycle[0] = 0``."""
+    if cycle[0] == 0:
+        flags[:] = 0
+        nis[:] = np.nan
+    cycle[0] = 1
+
+
+@njit(cache=True, error_model="numpy")
 def tally(status, flags, counts, is_update):  # pragma: no cover - jitted
     """OR ``status`` (G,) into the cycle ``flags`` (G,) and count each set bit into ``counts`` (G, 9)."""
     for g in range(status.shape[0]):

@@ -202,6 +202,9 @@ class Inputs(NamedTuple):
 DEFAULT_MAX_STEP = 0.02
 """Longest RK4 sub-step in seconds: one step per frame at 60 or 50 frames/s, more when frames are missing."""
 
+ANGLE_INPUT = 3
+"""Index of theta among the inputs: interpolated along the shorter arc."""
+
 PARAM_FIELDS = ("H", "D", "xd", "xd1", "xq", "xq1", "Td01", "Tq01", "omega0")
 
 
@@ -219,6 +222,7 @@ def params_array(params: MachineParams | Sequence[MachineParams]) -> np.ndarray:
     return np.array(rows, dtype=float)
 
 
+@register_jitable
 def substeps(dt: float, max_step: float = DEFAULT_MAX_STEP) -> int:
     """Number of equal RK4 sub-steps so that none is longer than ``max_step`` seconds."""
     return max(1, int(math.ceil(dt / max_step - 1e-9)))
@@ -328,6 +332,7 @@ class GeneratorModel:
     n_outputs = N_OUTPUTS
     n_inputs = 4
     uses_inputs = True
+    angle_input = ANGLE_INPUT
 
     def __init__(self, params: MachineParams | Sequence[MachineParams], paper_form: bool = False,
                  max_step: float = DEFAULT_MAX_STEP) -> None:

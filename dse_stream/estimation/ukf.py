@@ -23,10 +23,10 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from .base import FilterBase, ModelLike
-from .health import MISSING, RECOVERED, REJECTED, RESET, innovation_flags
+from .base import FilterBase, ModelLike, begin_predict, begin_update
+from .health import MISSING, RECOVERED, REJECTED, RESET, innovation_flags, open_cycle, tally
 from .linalg import all_finite, quadratic_form, robust_cholesky, spd_inverse_logdet, symmetrize
-from .model import GeneratorModel, outputs_rows, propagate_rows, substeps
+from .model import ANGLE_INPUT, GeneratorModel, outputs_rows, propagate_rows, substeps
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
@@ -264,6 +264,27 @@ def update_generator(mean, cov, gamma, P0, good, X, Zs, U, prm, paper_form, Z, R
     ut_update(X, Zs, mean, cov, Z, Rk, muk, logw, Wm, Wc, gate, threshold, huber_c, nis, good, status)
 
 
+@njit(cache=True, error_model="numpy")
+def ukf_run(mean, cov, gamma, P0, good, X, Y, Zs, U0, U1, Ua, Ub, u_last, prm, paper_form, max_step, h, steps,
+            dt_nominal, Wm, Wc, Q, Z, do_update, Rk, muk, logw, gate, threshold, huber_c, nis, flags, counts,
+            cycle, status):  # pragma: no cover - jitted
+    """``FilterBase.advance`` for the generator model in one call: ``steps`` predictions of ``h`` seconds
+    (inputs from ``U0`` to ``U1``), then the update with ``Z`` at ``U1`` if ``do_update``."""
+    open_cycle(flags, nis, cycle)
+    nsub = substeps(h, max_step)
+    for s in range(steps):
+        begin_predict(U0, U1, s, steps, ANGLE_INPUT, Ua, Ub, u_last, status)
+        predict_generator(mean, cov, gamma, P0, good, X, Y, Ua, Ub, prm, h, nsub, paper_form, Wm, Wc, Q,
+                          h / dt_nominal, status)
+        tally(status, flags, counts, False)
+    if do_update:
+        begin_update(U1, u_last, Z, status)
+        update_generator(mean, cov, gamma, P0, good, X, Zs, U1, prm, paper_form, Z, Rk, muk, logw, Wm, Wc,
+                         gate, threshold, huber_c, nis, status)
+        tally(status, flags, counts, True)
+        cycle[0] = 0
+
+
 def unscented_weights(n: int, alpha: float, beta: float,
                       kappa: float) -> tuple[np.ndarray, np.ndarray, float]:
     """``(Wm, Wc, gamma)`` of the scaled unscented transform for ``n`` states."""
@@ -331,25 +352,24 @@ class UnscentedKalmanFilter(FilterBase):
     def _reset_cov(self) -> None:
         self._cov[:] = self._P0
 
-    def _predict(self, U0: np.ndarray, U1: np.ndarray, dt: float, qscale: float, status: np.ndarray) -> None:
-        if self._fused:
-            mdl = self.model
-            predict_generator(self._mean, self._cov, self._gamma, self._P0, self._good, self._X, self._Y, U0,
-                              U1, mdl.prm, dt, substeps(dt, mdl.max_step), mdl.paper_form, self._Wm, self._Wc,
-                              self._Q, qscale, status)
+    def _run(self, h: float, steps: int, do_update: bool) -> None:
+        if not self._fused:
+            super()._run(h, steps, do_update)
             return
+        mdl = self.model
+        ukf_run(self._mean, self._cov, self._gamma, self._P0, self._good, self._X, self._Y, self._Zs,
+                self._U0, self._U1, self._Ua, self._Ub, self._u_last, mdl.prm, mdl.paper_form, mdl.max_step,
+                h, steps, self.dt_nominal, self._Wm, self._Wc, self._Q, self._Z, do_update, self._Rk,
+                self._muk, self._logw, self.gate, self.outlier_threshold, self._huber_c, self._nis,
+                self._flags, self._counts, self._cycle, self._status)
+
+    def _predict(self, U0: np.ndarray, U1: np.ndarray, dt: float, qscale: float, status: np.ndarray) -> None:
         sigma_points(self._mean, self._cov, self._gamma, self._P0, self._good, self._X, status)
         Y = self.model.propagate(self._X, U0, U1, dt)
         ut_moments(Y, self._Wm, self._Wc, self._Q, qscale, self._mean, self._cov, self._P0, self._good,
                    status)
 
     def _update(self, Z: np.ndarray, U: np.ndarray, status: np.ndarray) -> None:
-        if self._fused:
-            mdl = self.model
-            update_generator(self._mean, self._cov, self._gamma, self._P0, self._good, self._X, self._Zs, U,
-                             mdl.prm, mdl.paper_form, Z, self._Rk, self._muk, self._logw, self._Wm, self._Wc,
-                             self.gate, self.outlier_threshold, self._huber_c, self._nis, status)
-            return
         sigma_points(self._mean, self._cov, self._gamma, self._P0, self._good, self._X, status)
         Zs = self.model.measure(self._X, U)
         ut_update(self._X, Zs, self._mean, self._cov, Z, self._Rk, self._muk, self._logw, self._Wm,

@@ -44,10 +44,14 @@ SWITCH_INTERVAL_S = 0.0005
 
 @dataclass
 class RunStats:
-    """What the daemon measured (times in seconds); ``processing`` and ``age`` hold one value per frame."""
+    """What the daemon measured (times in seconds); ``processing``, ``age`` and the processing stages
+    (``queue``, ``estimate``, ``publish``; see metrics.STAGES) hold one value per processed frame."""
 
     processing: array = field(default_factory=lambda: array("d"))
     age: array = field(default_factory=lambda: array("d"))
+    queue: array = field(default_factory=lambda: array("d"))
+    estimate: array = field(default_factory=lambda: array("d"))
+    publish: array = field(default_factory=lambda: array("d"))
     deadline_misses: int = 0
     reconnects: int = 0
     config_changes: int = 0
@@ -56,7 +60,8 @@ class RunStats:
 
     def percentiles(self) -> dict[str, float]:
         out: dict[str, float] = {}
-        for name, values in (("processing", self.processing), ("age", self.age)):
+        for name in ("processing", "age", "queue", "estimate", "publish"):
+            values = getattr(self, name)
             a = np.frombuffer(values, dtype=float) if len(values) else np.array([math.nan])
             out[f"{name}_median_ms"] = float(np.median(a) * 1e3)
             out[f"{name}_p99_ms"] = float(np.percentile(a, 99) * 1e3)
@@ -268,9 +273,14 @@ class Daemon:
         data_age = pub_ns / 1e9 - outcome.t
         m = self.metrics
         m.frames_processed.inc()
-        m.observe_stage("queue", (start_ns - recv_ns) / 1e9)
-        m.observe_stage("estimate", (est_ns - start_ns) / 1e9)
-        m.observe_stage("publish", (pub_ns - est_ns) / 1e9)
+        st = self.stats
+        for stage, values, seconds in (
+            ("queue", st.queue, (start_ns - recv_ns) / 1e9),
+            ("estimate", st.estimate, (est_ns - start_ns) / 1e9),
+            ("publish", st.publish, (pub_ns - est_ns) / 1e9),
+        ):
+            m.observe_stage(stage, seconds)
+            values.append(seconds)
         m.processing.observe(processing)
         m.data_age.observe(data_age)
         self._count_gap(outcome)
@@ -439,11 +449,8 @@ class Daemon:
         """Running MSE per generator and filter (states in STATE_NAMES order)."""
         table: dict[str, dict[str, list[float]]] = {}
         for src in self.sources:
-            for tr in src.pipeline.tracks:
-                for name, acc in tr.sq_sum.items():
-                    n = tr.n_scored.get(name, 0)
-                    if n:
-                        table.setdefault(tr.bound.name, {})[name] = [float(v) for v in acc / n]
+            for gen, per_filter in src.pipeline.running_mse().items():
+                table.setdefault(gen, {}).update(per_filter)
         return table
 
 

@@ -15,6 +15,7 @@ import math
 from collections.abc import Iterable, Sequence
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, start_http_server
+from prometheus_client.core import GaugeMetricFamily
 
 from dse_stream.estimation.model import STATE_NAMES
 
@@ -141,36 +142,8 @@ class Metrics:
             "dse_deadline_seconds", "The processing deadline (one frame period)", registry=r
         )
         self.deadline.set(deadline_s)
-        self.state = Gauge(
-            "dse_state_estimate",
-            "Latest state estimate (rad for delta, pu otherwise)",
-            ["generator", "filter", "state"],
-            registry=r,
-        )
-        self.variance = Gauge(
-            "dse_state_variance",
-            "Latest covariance diagonal of the estimate",
-            ["generator", "filter", "state"],
-            registry=r,
-        )
-        self.truth = Gauge(
-            "dse_state_truth",
-            "Latest true state from the stream's truth channels",
-            ["generator", "state"],
-            registry=r,
-        )
-        self.nis = Gauge(
-            "dse_nis",
-            "Normalised innovation squared of the latest update (expect 2)",
-            ["generator", "filter"],
-            registry=r,
-        )
-        self.mse = Gauge(
-            "dse_mse",
-            "Running mean squared error against the truth since the last initialisation",
-            ["generator", "filter", "state"],
-            registry=r,
-        )
+        self.latest = LatestEstimates()
+        r.register(self.latest)
         self.connection = Gauge(
             "dse_connection_state", "1 for the link's current state, 0 for the others", ["state"], registry=r
         )
@@ -190,8 +163,6 @@ class Metrics:
             self.sink_dropped.labels(sink)
         self._stage = {s: self.stage.labels(s) for s in STAGES}
         self._rejected = {s: self.frames_rejected.labels(s) for s in REJECT_REASONS}
-        self._per_gen: dict[tuple[str, str], tuple] = {}
-        self._truth: dict[str, tuple] = {}
         self._invalid: dict[str, Counter] = {}
         self.set_connection("connecting")
         self._server = None
@@ -199,18 +170,10 @@ class Metrics:
     # -- labels bound once
 
     def bind_generators(self, pairs: Iterable[tuple[str, str]]) -> None:
-        """Creates the label children for each ``(generator, filter)`` pair."""
+        """Creates the series of each ``(generator, filter)`` pair (zero until its first estimate)."""
         for gen, flt in pairs:
-            if (gen, flt) in self._per_gen:
-                continue
-            self._per_gen[(gen, flt)] = (
-                tuple(self.state.labels(gen, flt, s) for s in STATE_NAMES),
-                tuple(self.variance.labels(gen, flt, s) for s in STATE_NAMES),
-                self.nis.labels(gen, flt),
-                tuple(self.mse.labels(gen, flt, s) for s in STATE_NAMES),
-            )
-            if gen not in self._truth:
-                self._truth[gen] = tuple(self.truth.labels(gen, s) for s in STATE_NAMES)
+            self.latest.bind(gen, flt)
+            if gen not in self._invalid:
                 self._invalid[gen] = self.invalid.labels(gen)
 
     # -- updates
@@ -236,24 +199,13 @@ class Metrics:
         nis: float,
         mse: Sequence[float] | None,
     ) -> None:
-        states, variances, nis_g, mse_g = self._per_gen[(gen, flt)]
-        for k in range(len(STATE_NAMES)):
-            states[k].set(mean[k])
-            variances[k].set(var[k])
-        if not math.isnan(nis):
-            nis_g.set(nis)
-        if mse is not None:
-            for k in range(len(STATE_NAMES)):
-                if not math.isnan(mse[k]):
-                    mse_g[k].set(mse[k])
+        """Hands over one filter's latest estimate; the sequences must not change afterwards."""
+        self.latest.estimates[(gen, flt)] = (mean, var, nis, mse)
 
     def publish_truth(self, gen: str, truth: Sequence[float]) -> None:
-        gauges = self._truth.get(gen)
-        if gauges is None:
-            return
-        for k in range(len(STATE_NAMES)):
-            if not math.isnan(truth[k]):
-                gauges[k].set(truth[k])
+        """Hands over a generator's latest true state ``(4,)``; it must not change afterwards."""
+        if gen in self.latest.truth:
+            self.latest.truth[gen] = truth
 
     def count_invalid(self, gen: str) -> None:
         c = self._invalid.get(gen)
@@ -273,3 +225,57 @@ class Metrics:
             self._server.shutdown()
             self._server.server_close()
             self._server = None
+
+
+class LatestEstimates:
+    """The per-estimate gauges, computed when scraped from the latest values handed over.
+
+    Per frame the daemon only stores references here (one dict write per filter), where updating gauge
+    children would cost some fifty locked writes on the estimation path. A NaN (no update this frame, no
+    truth for a state) leaves a series at the last number it showed; a series reads 0 before its first
+    value, as a fresh gauge does. Safe against the scrape thread: values are replaced whole, and the keys
+    are set in ``bind`` before frames flow.
+    """
+
+    _FAMILIES = (
+        ("dse_state_estimate", "Latest state estimate (rad for delta, pu otherwise)",
+         ("generator", "filter", "state")),
+        ("dse_state_variance", "Latest covariance diagonal of the estimate",
+         ("generator", "filter", "state")),
+        ("dse_nis", "Normalised innovation squared of the latest update (expect 2)", ("generator", "filter")),
+        ("dse_mse", "Running mean squared error against the truth since the last initialisation",
+         ("generator", "filter", "state")),
+        ("dse_state_truth", "Latest true state from the stream's truth channels", ("generator", "state")),
+    )
+
+    def __init__(self) -> None:
+        self.estimates: dict[tuple[str, str], tuple | None] = {}  # (gen, flt) -> (mean, var, nis, mse)
+        self.truth: dict[str, Sequence[float] | None] = {}
+        self._shown: dict[tuple, float] = {}  # the last number each series showed
+
+    def bind(self, gen: str, flt: str) -> None:
+        self.estimates.setdefault((gen, flt), None)
+        self.truth.setdefault(gen, None)
+
+    def describe(self) -> list[GaugeMetricFamily]:
+        return [GaugeMetricFamily(name, doc, labels=labels) for name, doc, labels in self._FAMILIES]
+
+    def _value(self, key: tuple, value: float | None) -> float:
+        if value is not None and not math.isnan(value):
+            self._shown[key] = float(value)
+        return self._shown.get(key, 0.0)
+
+    def collect(self) -> list[GaugeMetricFamily]:
+        state, variance, nis, mse, truth = self.describe()
+        for (gen, flt), latest in list(self.estimates.items()):
+            m, v, q, e = latest if latest is not None else (None, None, None, None)
+            for k, s in enumerate(STATE_NAMES):
+                labels = (gen, flt, s)
+                state.add_metric(labels, self._value(("x", *labels), None if m is None else m[k]))
+                variance.add_metric(labels, self._value(("p", *labels), None if v is None else v[k]))
+                mse.add_metric(labels, self._value(("e", *labels), None if e is None else e[k]))
+            nis.add_metric((gen, flt), self._value(("q", gen, flt), q))
+        for gen, values in list(self.truth.items()):
+            for k, s in enumerate(STATE_NAMES):
+                truth.add_metric((gen, s), self._value(("t", gen, s), None if values is None else values[k]))
+        return [state, variance, nis, mse, truth]

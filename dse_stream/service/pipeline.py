@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from dse_stream.estimation.model import N_STATES, wrap_angle
+from dse_stream.estimation.model import N_STATES
 from dse_stream.estimation.priors import PAPER_R, initial_state, process_covariance, single_gaussian_noise
 from dse_stream.service.config import Binding, BoundGenerator, FilterSpec, NoiseSpec, ServiceConfig, bind
 
@@ -65,21 +65,23 @@ class NoiseSource:
         self.model = model
         self.rng = np.random.default_rng(seed)
         self.block = block
-        self._draws = np.empty((0, 2))
-        self._lost = np.empty(0, dtype=bool)
+        self._draws: list[list[float]] = []
+        self._lost: list[bool] = []
         self._i = 0
 
-    def apply(self, pq: np.ndarray) -> tuple[np.ndarray, bool]:
-        """Returns ``(noisy [Pt, Qt], lost)``; ``lost`` is the model's simulated packet loss."""
+    def apply(self, pt: float, qt: float) -> tuple[float, float, bool]:
+        """Returns ``(noisy Pt, noisy Qt, lost)``; ``lost`` is the model's simulated packet loss."""
         if self.model is None:
-            return pq, False
+            return pt, qt, False
         if self._i >= len(self._draws):
-            self._draws = self.model.sample(self.block, self.rng)
-            self._lost = self.model.lost(self.block, self.rng)
+            # as Python numbers: the per-frame path then makes no numpy calls for the noise
+            self._draws = self.model.sample(self.block, self.rng).tolist()
+            self._lost = self.model.lost(self.block, self.rng).tolist()
             self._i = 0
         i = self._i
         self._i += 1
-        return pq + self._draws[i], bool(self._lost[i])
+        d = self._draws[i]
+        return pt + d[0], qt + d[1], bool(self._lost[i])
 
 
 def build_filter(
@@ -130,14 +132,6 @@ def build_filter(
     return make_filter(spec.kind, bound.spec.machine, x0, P0, Q, R, **opts)
 
 
-def interpolate_inputs(u0: np.ndarray, u1: np.ndarray, f: float) -> np.ndarray:
-    """Inputs ``[Tm, Efd, Vt, theta]`` a fraction ``f`` of the way from ``u0`` to ``u1`` (theta on the
-    shorter arc)."""
-    out = u0 + f * (u1 - u0)
-    out[3] = u0[3] + f * float(wrap_angle(u1[3] - u0[3]))
-    return out
-
-
 # ------------------------------------------------------------------------------- records
 
 
@@ -163,9 +157,9 @@ class Measurement:
     valid: bool
 
     @property
-    def inputs(self) -> np.ndarray:
-        """``[Tm, Efd, Vt, theta]`` ``(4,)``."""
-        return np.array([self.tm, self.efd, self.vt, self.theta])
+    def inputs(self) -> tuple[float, float, float, float]:
+        """``(Tm, Efd, Vt, theta)``."""
+        return (self.tm, self.efd, self.vt, self.theta)
 
 
 @dataclass(frozen=True)
@@ -279,8 +273,8 @@ class _Track:
         self.filters: dict[str, Any] = {}
         self.init_buffer: list[tuple[Measurement, np.ndarray]] = []  # (measurement, noisy [Pt, Qt])
         self.last_t: float | None = None
-        self.last_u: np.ndarray | None = None
-        self.sq_sum: dict[str, np.ndarray] = {}
+        self.last_u: tuple[float, ...] | None = None  # (Tm, Efd, Vt, theta) of the last frame
+        self.sq_sum: dict[str, list[float]] = {}
         self.n_scored: dict[str, int] = {}
 
     def reset(self) -> None:
@@ -328,6 +322,16 @@ class Pipeline:
             tr.reset()
         self._last_seen = None
         self.counts.reinitialised += 1
+
+    def running_mse(self) -> dict[str, dict[str, list[float]]]:
+        """Per generator and filter, the running MSE ``[4]`` since the filters last started (scored ones)."""
+        table: dict[str, dict[str, list[float]]] = {}
+        for tr in self.tracks:
+            for name, acc in tr.sq_sum.items():
+                n = tr.n_scored.get(name, 0)
+                if n:
+                    table.setdefault(tr.bound.name, {})[name] = [v / n for v in acc]
+        return table
 
     @property
     def period_s(self) -> float:
@@ -387,16 +391,18 @@ class Pipeline:
         setattr(self.counts, status, getattr(self.counts, status) + 1)
 
     def _process_track(self, tr: _Track, frame: Any, t: float) -> GeneratorFrame:
+        # Plain Python numbers up to the filters and after them: after an idle wait between frames each
+        # separate numpy call costs tens of microseconds, far more than the arithmetic on four values.
         g = tr.bound
         m = measurement_of(frame, g)
-        z = np.array([m.pt, m.qt])
-        lost = False
+        pt, qt, lost = m.pt, m.qt, False
         if m.valid:
-            z, lost = tr.noise.apply(z)
+            pt, qt, lost = tr.noise.apply(pt, qt)
             if lost:
                 self.counts.lost += 1
         else:
             self.counts.invalid += 1
+        z = np.array((pt, qt))
         if tr.last_t is not None and t - tr.last_t > self.config.timing.max_gap_s:
             tr.reset()  # too long to predict across: start again from this frame
             self.counts.reinitialised += 1
@@ -407,47 +413,26 @@ class Pipeline:
                     self._initialise(tr)
             return GeneratorFrame(g.name, m, z, [], "initialising")
         # one prediction step per frame period since this generator's last frame (missing or skipped)
-        steps = max(1, int(round((t - tr.last_t) / self.period_s)))
-        dt_step = (t - tr.last_t) / steps
+        dt = t - tr.last_t
+        steps = max(1, int(round(dt / self.period_s)))
         u_new = m.inputs if m.valid else tr.last_u
         do_update = m.valid and not lost
+        truth = m.truth.tolist() if do_update and g.has_truth else None
         estimates = []
-        u_old = tr.last_u
-        if steps == 1:
-            segments = [(u_old, u_new)]
-        else:
-            cuts = [interpolate_inputs(u_old, u_new, k / steps) for k in range(steps + 1)]
-            segments = list(zip(cuts[:-1], cuts[1:], strict=True))
-        scored = do_update and g.has_truth
-        if scored:
-            truth_ok = ~np.isnan(m.truth)
-            truth = np.where(truth_ok, m.truth, 0.0)
         for name, flt in tr.filters.items():
             try:
-                for ua, ub in segments:
-                    flt.predict(ua, dt_step, u_end=ub)
-                nis = math.nan
-                if do_update:
-                    flt.update(z, u_new)
-                    nis = _nis(flt)
+                flt.advance(tr.last_u, u_new, dt, z if do_update else None, steps)
+                nis = _nis(flt) if do_update else math.nan
                 mean = flt.mean
-                var = np.diagonal(flt.cov).copy()
+                var = flt.variance
             except Exception:  # a filter must never take the service down; it restarts instead
                 log.exception("filter %s of %s failed; restarting it from the next frames", name, g.name)
                 self.counts.filter_errors += 1
                 tr.reset()
                 return GeneratorFrame(g.name, m, z, [], "initialising")
             sq = mse = None
-            if scored:
-                err = mean - truth
-                err[0] = (err[0] + math.pi) % (2.0 * math.pi) - math.pi
-                sq = np.where(truth_ok, err * err, math.nan)
-                acc = tr.sq_sum.get(name)
-                if acc is None:
-                    acc = tr.sq_sum[name] = np.zeros(N_STATES)
-                acc += np.where(truth_ok, err * err, 0.0)
-                n = tr.n_scored[name] = tr.n_scored.get(name, 0) + 1
-                mse = np.where(truth_ok, acc / n, math.nan)
+            if truth is not None:
+                sq, mse = _score(mean.tolist(), truth, tr, name)
             estimates.append(Estimate(t, g.name, name, mean, var, nis, do_update, steps, sq, mse))
         tr.last_t = t
         tr.last_u = u_new
@@ -491,6 +476,28 @@ def _nis(flt: Any) -> float:
         return float(value)
     except (TypeError, ValueError):
         return math.nan
+
+
+def _score(mean: list[float], truth: list[float], tr: _Track, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """This frame's squared error ``(4,)`` of filter ``name`` against ``truth`` (NaN where there is none;
+    delta's error wrapped into [-pi, pi)) and its running mean since the filters started."""
+    acc = tr.sq_sum.get(name)
+    if acc is None:
+        acc = tr.sq_sum[name] = [0.0] * N_STATES
+    n = tr.n_scored[name] = tr.n_scored.get(name, 0) + 1
+    sq = [math.nan] * N_STATES
+    mse = [math.nan] * N_STATES
+    for k in range(N_STATES):
+        x = truth[k]
+        if x != x:  # NaN: no truth channel for this state in this frame
+            continue
+        err = mean[k] - x
+        if k == 0:
+            err = (err + math.pi) % (2.0 * math.pi) - math.pi
+        sq[k] = err * err
+        acc[k] += err * err
+        mse[k] = acc[k] / n
+    return np.array(sq), np.array(mse)
 
 
 class StaleGate:
