@@ -594,3 +594,24 @@ def test_send_command_without_a_connection_raises() -> None:
             await PdcClient(LOOP, 1).send_command(Command.DATA_ON)
 
     run(main())
+
+
+def test_on_batch_follows_all_data_frames_of_one_read_and_only_reads_with_data() -> None:
+    cfg = make_config()
+    events: list[object] = []
+    client = PdcClient(
+        LOOP,
+        1,
+        idcode=STREAM_IDCODE,
+        on_frame=lambda frame, config, recv_ns: events.append(frame.time.seconds),
+        on_batch=lambda: events.append("batch"),
+    )
+    client._received(encode_frame(cfg), time.time_ns(), stream=True)  # the configuration: no data, no batch
+    assert events == []
+    frames = [make_data(cfg, k) for k in range(3)]
+    client._received(b"".join(raw for _, raw in frames), time.time_ns(), stream=True)
+    client._received(frames[0][1][:10], time.time_ns(), stream=True)  # half a frame: nothing delivered yet
+    assert events == [f.time.seconds for f, _ in frames] + ["batch"]
+    client.on_batch = lambda: 1 / 0  # a failing consumer is logged and counted, the client goes on
+    client._received(frames[0][1][10:], time.time_ns(), stream=True)
+    assert client.callback_errors == 1 and len(events) == 5

@@ -479,6 +479,9 @@ class PdcClient:
         the socket callback (no queue); `config` is the ConfigFrame it was decoded with; `recv_ns` is
         `time.time_ns()` when its bytes were read (see the module docstring). Exceptions it raises are
         logged and counted in `.callback_errors`, never break the connection.
+    on_batch: ``on_batch()`` once the data frames of one read (a TCP segment's worth, or a datagram) have
+        all been handed to ``on_frame``: a consumer that queues frames in ``on_frame`` can process them
+        here, knowing which is the newest, without waiting for another turn of the event loop.
     on_state: ``on_state(state, detail)`` on every state change: "connecting", "configuring", "streaming",
         "backoff" (detail says why and for how long), "stopped".
     backoff_initial / backoff_max: the wait after a refused or dropped connection starts at
@@ -505,6 +508,7 @@ class PdcClient:
         udp_port: int = DEFAULT_UDP_PORT,
         config_kind: int = 2,
         on_frame: Callable[[DataFrame, ConfigFrame, int], None] | None = None,
+        on_batch: Callable[[], None] | None = None,
         on_state: Callable[[str, str], None] | None = None,
         backoff_initial: float = 0.5,
         backoff_max: float = 10.0,
@@ -526,6 +530,7 @@ class PdcClient:
         self.udp_port = udp_port
         self.config_kind = config_kind
         self.on_frame = on_frame
+        self.on_batch = on_batch
         self.on_state = on_state
         self.backoff_initial = backoff_initial
         self.backoff_max = backoff_max
@@ -737,6 +742,7 @@ class PdcClient:
         else:  # one datagram = one frame
             one = self.decoder.decode(data)
             items = [] if one is None else [one]
+        delivered = self.frames
         for item in items:
             if isinstance(item, DataFrame):
                 self._data(item, recv_ns)
@@ -747,6 +753,12 @@ class PdcClient:
                 if now - self._last_mismatch_request > 1.0:
                     self._last_mismatch_request = now
                     self._request_config_quietly(f"data frame does not match the configuration ({item})")
+        if self.on_batch is not None and self.frames != delivered:
+            try:
+                self.on_batch()
+            except Exception:
+                self.callback_errors += 1
+                log.exception("on_batch callback failed")
 
     def _new_config(self, cfg: ConfigFrame) -> None:
         old = self.config

@@ -282,6 +282,10 @@ class FilterBase:
             self.update(z, u)
         self._u_prev = u
 
+    def prepare(self) -> None:
+        """Work that can be done ahead of the next frame (a caller with idle time between frames calls it
+        then); the EnKF draws its random numbers. Optional: ``advance`` does what was not done."""
+
     def reset(self, x0: Any | None = None, P0: Any | None = None) -> None:
         """Restart from ``x0``/``P0`` (default: the constructor's); counters are kept."""
         if x0 is not None:

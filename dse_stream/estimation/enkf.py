@@ -14,6 +14,7 @@ Random numbers come from a seeded ``numpy.random.Generator``: a filter's run is 
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -192,16 +193,17 @@ def place_members(E, centre, root, eps):  # pragma: no cover - jitted
 
 
 @njit(cache=True, error_model="numpy")
-def fill_normals(A, rng):  # pragma: no cover - jitted
-    """``A`` filled with standard normals from ``rng``, in C order: the numbers ``rng.standard_normal(out=A)``
-    gives."""
+def take_normals(A, pool, pos):  # pragma: no cover - jitted
+    """``A`` filled, in C order, with the next ``A.size`` numbers of ``pool`` from ``pos[0]`` (advanced)."""
     flat = A.reshape(A.size)
+    p = pos[0]
     for i in range(flat.size):
-        flat[i] = rng.standard_normal()
+        flat[i] = pool[p + i]
+    pos[0] = p + flat.size
 
 
 @njit(cache=True, error_model="numpy")
-def redraw_bad(E, bad, good, root, rng, mean, status):  # pragma: no cover - jitted
+def redraw_bad(E, bad, good, root, pool, pos, mean, status):  # pragma: no cover - jitted
     """Each generator ``g`` with ``bad[g]``: a new ensemble around ``good[g]`` from ``root`` (``P0``),
     ``RESET``, and its new ``mean[g]`` becomes ``good[g]``. The draws are those of
     ``EnsembleKalmanFilter._repair``."""
@@ -210,7 +212,7 @@ def redraw_bad(E, bad, good, root, rng, mean, status):  # pragma: no cover - jit
     for g in range(G):
         if not bad[g]:
             continue
-        fill_normals(eps, rng)
+        take_normals(eps, pool, pos)
         place_members(E[g:g + 1], good[g:g + 1], root[g:g + 1], eps)
         member_mean(E, g, mean[g])
         good[g] = mean[g]
@@ -246,31 +248,63 @@ def analysis_generator(E, Zs, U, prm, paper_form, Z, V, LR, R, noise_mean, gate,
 
 
 @njit(cache=True, error_model="numpy")
-def enkf_run(E, Zs, W, V, rng, U0, U1, Ua, Ub, u_last, prm, paper_form, max_step, h, steps, dt_nominal, LQ,
-             inflation, Z, do_update, LR, R, noise_mean, gate, threshold, P0root, nis, mean, cov, good, bad,
-             flags, counts, cycle, status):  # pragma: no cover - jitted
+def enkf_run(E, Zs, W, V, pool, pos, U0, U1, Ua, Ub, u_last, prm, paper_form, max_step, h, steps, dt_nominal,
+             LQ, inflation, Z, do_update, LR, R, noise_mean, gate, threshold, P0root, nis, mean, cov, good,
+             bad, flags, counts, cycle, status):  # pragma: no cover - jitted
     """``FilterBase.advance`` for the generator model, one seeded generator and Gaussian perturbations, in
-    one call; draws in the order of the separate ``predict`` and ``update``. Ends with the sample ``cov``."""
+    one call; takes its normals from ``pool`` (see :class:`NormalPool`) in the order of the separate
+    ``predict`` and ``update``. Ends with the sample ``cov``."""
     open_cycle(flags, nis, cycle)
     nsub = substeps(h, max_step)
     add_noise = LQ.shape[0] > 0
     for s in range(steps):
         begin_predict(U0, U1, s, steps, ANGLE_INPUT, Ua, Ub, u_last, status)
         if add_noise:
-            fill_normals(W, rng)
+            take_normals(W, pool, pos)
         forecast_generator(E, Ua, Ub, prm, h, nsub, paper_form, W, LQ, np.sqrt(h / dt_nominal), inflation,
                            mean, good, bad)
-        redraw_bad(E, bad, good, P0root, rng, mean, status)
+        redraw_bad(E, bad, good, P0root, pool, pos, mean, status)
         tally(status, flags, counts, False)
     if do_update:
         begin_update(U1, u_last, Z, status)
-        fill_normals(V, rng)
+        take_normals(V, pool, pos)
         analysis_generator(E, Zs, U1, prm, paper_form, Z, V, LR, R, noise_mean, gate, threshold, nis, mean,
                            good, bad, status)
-        redraw_bad(E, bad, good, P0root, rng, mean, status)
+        redraw_bad(E, bad, good, P0root, pool, pos, mean, status)
         tally(status, flags, counts, True)
         cycle[0] = 0
     ensemble_stats(E, mean, cov)
+
+
+class NormalPool:
+    """Standard normals drawn ahead from one Generator and consumed in order, so the numbers are exactly
+    those the same sequence of direct ``rng.standard_normal`` calls gives.
+
+    It lets the compiled ``enkf_run`` draw without being handed the Generator (unboxing one costs ~10 us,
+    over 100 us after an idle wait) and lets the daemon draw between frames (``top_up``).
+    """
+
+    def __init__(self, rng: np.random.Generator, block: int) -> None:
+        self.rng = rng
+        self.block = int(block)
+        self.buf = np.empty(0)
+        self.pos = np.zeros(1, dtype=np.int64)  # the next unused number; advanced by the kernels too
+
+    def top_up(self, count: int) -> None:
+        """At least ``count`` numbers waiting (draws ``block`` or more when short)."""
+        p = int(self.pos[0])
+        left = self.buf.size - p
+        if left < count:
+            self.buf = np.concatenate((self.buf[p:], self.rng.standard_normal(max(self.block, count - left))))
+            self.pos[0] = 0
+
+    def take(self, shape: tuple[int, ...]) -> np.ndarray:
+        """The next numbers as a new array of ``shape``."""
+        n = math.prod(shape)
+        self.top_up(n)
+        p = int(self.pos[0])
+        self.pos[0] = p + n
+        return self.buf[p:p + n].reshape(shape).copy()
 
 
 class EnsembleKalmanFilter(FilterBase):
@@ -334,6 +368,8 @@ class EnsembleKalmanFilter(FilterBase):
         self._fused = isinstance(self.model, GeneratorModel)  # compiled model calls
         # advance() in one call: the generator model, one seeded generator, Gaussian perturbations
         self._fused_run = self._fused and self._rngs is None and perturbation == "gaussian"
+        # then every draw is a standard normal and can come from one pool, in order
+        self._pool = NormalPool(self.rng, 8 * self._frame_draws(1, True)) if self._fused_run else None
         self._restart()
 
     @property
@@ -359,9 +395,11 @@ class EnsembleKalmanFilter(FilterBase):
                  out: np.ndarray | None = None) -> np.ndarray:
         """Standard normals ``(G, *tail)`` (or for the generators ``rows`` only), into ``out`` if given."""
         if self._rngs is None:
+            count = self.G if rows is None else int(np.count_nonzero(rows))
+            if self._pool is not None:
+                return self._pool.take((count, *tail))
             if out is not None:
                 return self.rng.standard_normal(out=out)
-            count = self.G if rows is None else int(np.count_nonzero(rows))
             return self.rng.standard_normal((count, *tail))
         idx = range(self.G) if rows is None else np.flatnonzero(rows)
         return np.stack([self._rngs[g].standard_normal(tail) for g in idx])
@@ -397,12 +435,26 @@ class EnsembleKalmanFilter(FilterBase):
             return
         mdl = self.model
         W, LQ = (self._W, self._LQ) if self._LQ is not None else (self._empty, self._empty)
-        enkf_run(self._E, self._Zs, W, self._V, self.rng, self._U0, self._U1, self._Ua, self._Ub,
+        pool = self._pool
+        pool.top_up(self._frame_draws(steps, do_update))
+        enkf_run(self._E, self._Zs, W, self._V, pool.buf, pool.pos, self._U0, self._U1, self._Ua, self._Ub,
                  self._u_last, mdl.prm, mdl.paper_form, mdl.max_step, h, steps, self.dt_nominal, LQ,
                  self.inflation, self._Z, do_update, self._LR, self._R, self._noise_mean, self.gate,
                  self.outlier_threshold, self._P0root, self._nis, self._mean, self._cov, self._good,
                  self._bad, self._flags, self._counts, self._cycle, self._status)
         self._cov_valid = True
+
+    def _frame_draws(self, steps: int, do_update: bool) -> int:
+        """The most normals ``advance`` can take: process noise per step, perturbations per update, and a
+        redrawn ensemble per generator after each of them (a repair)."""
+        members = self.G * self.members
+        noise = members * self.n if self._LQ is not None else 0
+        return steps * (noise + members * self.n) + (members * (self.m + self.n) if do_update else 0)
+
+    def prepare(self) -> None:
+        """Draw the next frame's random numbers now (the daemon calls this between frames)."""
+        if self._pool is not None:
+            self._pool.top_up(2 * self._frame_draws(1, True))
 
     def _predict(self, U0: np.ndarray, U1: np.ndarray, dt: float, qscale: float, status: np.ndarray) -> None:
         if self._LQ is not None:

@@ -3,7 +3,7 @@
 One ``PdcClient`` (protocol layer) per configured stream reads and decodes it and calls
 :meth:`Daemon.on_frame` for each data frame with the wall time its bytes were read; each stream has its
 own :class:`Source` (pipeline, ordering, stale-frame gate), all share one event loop, metrics and sinks.
-Frames go to a short queue per stream, drained on the event loop right after the read that delivered them;
+Frames go to a short queue per stream, drained as soon as the read that delivered them is decoded;
 when more than one is waiting and the oldest is late by more than ``timing.stale_after_s``, the late ones
 are skipped (the next kept frame predicts across them). Each kept
 frame runs through the :class:`~dse_stream.service.pipeline.Pipeline`; its estimates are published to the
@@ -82,7 +82,6 @@ class Source:
         self.state = "connecting"
         self.bound_cfg: Any = None
         self.cfg_key: Any = None
-        self.drain_scheduled = False
         self.streamed_before = False
         self.decoded_seen = 0
         self.errors_seen: dict[str, int] = {}
@@ -185,10 +184,6 @@ class Daemon:
 
     def on_frame(self, src: Source, frame: Any, cfg: Any, recv_ns: int) -> None:
         src.pending.append((frame, cfg, recv_ns))
-        if not src.drain_scheduled:
-            src.drain_scheduled = True
-            assert self._loop is not None
-            self._loop.call_soon(self._drain, src)
 
     # ------------------------------------------------------------------------------ the per-frame path
 
@@ -240,7 +235,7 @@ class Daemon:
             self.viewer_worker.put(ViewerLayout(tuple(g.name for g in all_gens), filters, self.deadline_s))
 
     def _drain(self, src: Source) -> None:
-        src.drain_scheduled = False
+        """The frames of one read (``PdcClient`` calls this once it has handed them all to ``on_frame``)."""
         self._sync_decoder(src)  # the frames waiting here are decoded already: count them first
         while src.pending:
             frame, cfg, recv_ns = src.pending.popleft()
@@ -293,6 +288,7 @@ class Daemon:
             from dse_stream.service.viewer import ViewerFrame
 
             self.viewer_worker.put(ViewerFrame(outcome, processing))
+        src.pipeline.prepare()  # the next frame's random numbers, now that this one is out
 
     def _count_gap(self, outcome: FrameOutcome) -> None:
         if outcome.missing_before:
@@ -373,6 +369,7 @@ class Daemon:
                 udp_port=pmu.udp_port,
                 config_kind=pmu.config_kind,
                 on_frame=functools.partial(self.on_frame, src),
+                on_batch=functools.partial(self._drain, src),
                 on_state=functools.partial(self.on_state, src),
             )
         for sig in (signal.SIGINT, signal.SIGTERM):

@@ -323,6 +323,12 @@ class Pipeline:
         self._last_seen = None
         self.counts.reinitialised += 1
 
+    def prepare(self) -> None:
+        """Lets every filter do ahead of the next frame what it can (call between frames, off the clock)."""
+        for tr in self.tracks:
+            for flt in tr.filters.values():
+                flt.prepare()
+
     def running_mse(self) -> dict[str, dict[str, list[float]]]:
         """Per generator and filter, the running MSE ``[4]`` since the filters last started (scored ones)."""
         table: dict[str, dict[str, list[float]]] = {}
