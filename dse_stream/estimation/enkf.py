@@ -287,16 +287,26 @@ class NormalPool:
     def __init__(self, rng: np.random.Generator, block: int) -> None:
         self.rng = rng
         self.block = int(block)
-        self.buf = np.empty(0)
+        self.buf = np.empty(0)  # numbers buf[pos[0]:end] are waiting; the buffer is reused
+        self.end = 0
         self.pos = np.zeros(1, dtype=np.int64)  # the next unused number; advanced by the kernels too
 
     def top_up(self, count: int) -> None:
         """At least ``count`` numbers waiting (draws ``block`` or more when short)."""
         p = int(self.pos[0])
-        left = self.buf.size - p
-        if left < count:
-            self.buf = np.concatenate((self.buf[p:], self.rng.standard_normal(max(self.block, count - left))))
-            self.pos[0] = 0
+        left = self.end - p
+        if left >= count:
+            return
+        k = max(self.block, count - left)
+        if left + k > self.buf.size:
+            grown = np.empty(left + k)
+            grown[:left] = self.buf[p:self.end]
+            self.buf = grown
+        else:
+            self.buf[:left] = self.buf[p:self.end]
+        self.rng.standard_normal(out=self.buf[left:left + k])
+        self.end = left + k
+        self.pos[0] = 0
 
     def take(self, shape: tuple[int, ...]) -> np.ndarray:
         """The next numbers as a new array of ``shape``."""
@@ -368,8 +378,11 @@ class EnsembleKalmanFilter(FilterBase):
         self._fused = isinstance(self.model, GeneratorModel)  # compiled model calls
         # advance() in one call: the generator model, one seeded generator, Gaussian perturbations
         self._fused_run = self._fused and self._rngs is None and perturbation == "gaussian"
-        # then every draw is a standard normal and can come from one pool, in order
-        self._pool = NormalPool(self.rng, 8 * self._frame_draws(1, True)) if self._fused_run else None
+        # then every draw is a standard normal and can come from one pool, in order; drawing one frame's
+        # worth at a time keeps every frame's cost the same
+        self._pool = None
+        if self._fused_run:
+            self._pool = NormalPool(self.rng, self._frame_draws(1, True, repairs=False))
         self._restart()
 
     @property
@@ -444,17 +457,18 @@ class EnsembleKalmanFilter(FilterBase):
                  self._bad, self._flags, self._counts, self._cycle, self._status)
         self._cov_valid = True
 
-    def _frame_draws(self, steps: int, do_update: bool) -> int:
-        """The most normals ``advance`` can take: process noise per step, perturbations per update, and a
-        redrawn ensemble per generator after each of them (a repair)."""
+    def _frame_draws(self, steps: int, do_update: bool, repairs: bool = True) -> int:
+        """The normals ``advance`` takes: process noise per step, perturbations per update and, with
+        ``repairs``, room for a redrawn ensemble per generator after each of them (the most it can take)."""
         members = self.G * self.members
         noise = members * self.n if self._LQ is not None else 0
-        return steps * (noise + members * self.n) + (members * (self.m + self.n) if do_update else 0)
+        redraw = members * self.n if repairs else 0
+        return steps * (noise + redraw) + (members * self.m + redraw if do_update else 0)
 
     def prepare(self) -> None:
         """Draw the next frame's random numbers now (the daemon calls this between frames)."""
         if self._pool is not None:
-            self._pool.top_up(2 * self._frame_draws(1, True))
+            self._pool.top_up(self._frame_draws(1, True))
 
     def _predict(self, U0: np.ndarray, U1: np.ndarray, dt: float, qscale: float, status: np.ndarray) -> None:
         if self._LQ is not None:
