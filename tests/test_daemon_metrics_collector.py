@@ -29,7 +29,8 @@ def test_bound_series_read_zero_then_the_latest_estimate():
     assert s[key("dse_state_estimate", generator="gen2", filter="enkf", state="eq1")] == 0.0
     assert s[key("dse_nis", generator="gen2", filter="ukf")] == 0.0
     assert s[key("dse_state_truth", generator="gen2", state="delta")] == 0.0
-    m.publish_estimate("gen2", "ukf", np.array([0.5, 1e-4, 1.1, 0.3]), np.full(4, 1e-6), 1.7, np.full(4, 2e-6))
+    mean = np.array([0.5, 1e-4, 1.1, 0.3])
+    m.publish_estimate("gen2", "ukf", mean, np.full(4, 1e-6), 1.7, np.full(4, 2e-6))
     m.publish_truth("gen2", np.array([0.51, 0.0, 1.09, 0.31]))
     s = scrape(m)
     assert s[key("dse_state_estimate", generator="gen2", filter="ukf", state="eq1")] == 1.1
