@@ -173,6 +173,24 @@ def test_injected_noise_is_seeded_and_reproducible():
     assert np.all((spread > 3e-3) & (spread < 0.1)), spread  # sqrt(1.9e-4) = 0.0138 pu
 
 
+def test_preparing_between_frames_leaves_every_noise_draw_and_estimate_unchanged():
+    a = make_pipeline(noise="paper", gens=("gen1", "gen2", "gen3"))
+    b = make_pipeline(noise="paper", gens=("gen1", "gen2", "gen3"))
+    for tr in (*a.tracks, *b.tracks):
+        tr.noise.block = 8  # many refills in a short run
+    refills = 0
+    for n in range(60):
+        oa, ob = a.process(steady_frame(n)), b.process(steady_frame(n))
+        low = sum(tr.noise.low for tr in b.tracks)
+        b.prepare()
+        refills += low - sum(tr.noise.low for tr in b.tracks)
+        for ga, gb in zip(oa.generators, ob.generators, strict=True):
+            assert np.array_equal(ga.noisy_pq, gb.noisy_pq)
+            for ea, eb in zip(ga.estimates, gb.estimates, strict=True):
+                assert np.array_equal(ea.mean, eb.mean) and np.array_equal(ea.var, eb.var)
+    assert refills >= 3 * 60 // 8 - 3  # prepare drew (nearly) every block, one generator per call
+
+
 def test_no_truth_channels_means_no_errors_but_estimates_still_flow():
     cfg = parse_config(
         {

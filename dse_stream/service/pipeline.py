@@ -74,14 +74,28 @@ class NoiseSource:
         if self.model is None:
             return pt, qt, False
         if self._i >= len(self._draws):
-            # as Python numbers: the per-frame path then makes no numpy calls for the noise
-            self._draws = self.model.sample(self.block, self.rng).tolist()
-            self._lost = self.model.lost(self.block, self.rng).tolist()
-            self._i = 0
+            self._draw_block()
         i = self._i
         self._i += 1
         d = self._draws[i]
         return pt + d[0], qt + d[1], bool(self._lost[i])
+
+    @property
+    def low(self) -> bool:
+        """Fewer than half a block of draws left (``top_up`` would draw the next block)."""
+        return self.model is not None and len(self._draws) - self._i < self.block // 2
+
+    def top_up(self) -> None:
+        """Draws the next block now if ``low``: the same numbers ``apply`` would draw when it ran out."""
+        if self.low:
+            self._draw_block()
+
+    def _draw_block(self) -> None:
+        # as Python numbers: the per-frame path then makes no numpy calls for the noise
+        i = self._i
+        self._draws = self._draws[i:] + self.model.sample(self.block, self.rng).tolist()
+        self._lost = self._lost[i:] + self.model.lost(self.block, self.rng).tolist()
+        self._i = 0
 
 
 def build_filter(
@@ -324,10 +338,16 @@ class Pipeline:
         self.counts.reinitialised += 1
 
     def prepare(self) -> None:
-        """Lets every filter do ahead of the next frame what it can (call between frames, off the clock)."""
+        """Does ahead of the next frame what can be done (call between frames, off the clock): every filter's
+        ``prepare``, and the next block of noise for at most one generator, so that the generators of a
+        stream, which all run low on the same frame, refill on different ones."""
         for tr in self.tracks:
             for flt in tr.filters.values():
                 flt.prepare()
+        for tr in self.tracks:
+            if tr.noise.low:
+                tr.noise.top_up()
+                break
 
     def running_mse(self) -> dict[str, dict[str, list[float]]]:
         """Per generator and filter, the running MSE ``[4]`` since the filters last started (scored ones)."""
