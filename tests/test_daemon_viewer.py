@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import signal
 import socket
+import subprocess
+import time
 import urllib.request
 
 import pytest
@@ -59,3 +61,31 @@ def test_web_viewer_is_served_on_loopback_only_and_stops_with_the_daemon(tmp_pat
     finally:
         for p in procs:
             stop_process(p)
+
+
+def test_web_viewer_goes_away_when_the_daemon_is_killed_outright(tmp_path):
+    web, grpc = free_ports(2)
+    cfg = tmp_path / "viewer.toml"
+    cfg.write_text(f"[outputs]\nviewer = true\nviewer_port = {web}\nviewer_grpc_port = {grpc}\n")
+    procs = []
+    try:
+        emu = spawn(emulator_argv("--port", "0", "--duration", "100"), tmp_path / "emu.log")
+        procs.append(emu)
+        port = int(wait_for_line(tmp_path / "emu.log", r"on 127\.0\.0\.1:(\d+)", emu).group(1))
+        dlog = tmp_path / "daemon.log"
+        argv = daemon_argv("--config", str(cfg), "--pmu", f"127.0.0.1:{port}", "--duration", "90")
+        daemon = spawn(argv, dlog)
+        procs.append(daemon)
+        wait_for_line(dlog, r"rerun web viewer on http://127\.0\.0\.1:", daemon, timeout=60)
+        assert listening_addresses(grpc)
+        daemon.kill()  # SIGKILL: no clean-up code runs in the daemon
+        daemon.wait(10)
+        deadline = time.monotonic() + 15
+        while listening_addresses(grpc) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not listening_addresses(grpc), "the viewer outlived the killed daemon"
+    finally:
+        for p in procs:
+            stop_process(p)
+        # never leave a viewer behind, whatever happened above
+        subprocess.run(["pkill", "-f", "--", f"--port {grpc}"], check=False)

@@ -170,15 +170,18 @@ class WebViewer:
     Runs the ``rerun`` viewer binary of this environment as a child process in its own process group,
     because the SDK's own web server binds every interface; ``rerun --serve-web --bind`` binds only the
     given address. ``close`` ends that group (the ``rerun`` script in ``bin/`` is a wrapper that starts the
-    binary as its own child).
+    binary as its own child). On Linux the child is also started under ``setpriv --pdeathsig TERM``, so
+    it ends with the daemon even when the daemon is killed without a chance to call ``close``.
     """
 
     def __init__(self, host: str = "127.0.0.1", web_port: int = 9090, grpc_port: int = 9876) -> None:
         self.grpc_url = f"rerun+http://{host}:{grpc_port}/proxy"
         self.web_url = f"http://{host}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{host}%3A{grpc_port}%2Fproxy"
         argv = ["--serve-web", "--bind", host, "--web-viewer-port", str(web_port), "--port", str(grpc_port)]
+        setpriv = shutil.which("setpriv") if sys.platform.startswith("linux") else None
+        guard = [setpriv, "--pdeathsig", "TERM", "--"] if setpriv else []
         self.proc = subprocess.Popen(
-            [rerun_executable(), *argv],
+            [*guard, rerun_executable(), *argv],
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
