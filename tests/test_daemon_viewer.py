@@ -32,20 +32,27 @@ def listening_addresses(port: int) -> set[str]:
     return found
 
 
-def test_web_viewer_is_served_on_loopback_only_and_stops_with_the_daemon(tmp_path):
+def start_with_viewer(tmp_path, procs: list) -> tuple:
+    """An emulator and a daemon serving the web viewer on free ports; returns ``(daemon, its log, web
+    port, gRPC port)`` once the viewer is up. Both processes go into ``procs``."""
     web, grpc = free_ports(2)
     cfg = tmp_path / "viewer.toml"
     cfg.write_text(f"[outputs]\nviewer = true\nviewer_port = {web}\nviewer_grpc_port = {grpc}\n")
+    emu = spawn(emulator_argv("--port", "0", "--duration", "100"), tmp_path / "emu.log")
+    procs.append(emu)
+    port = int(wait_for_line(tmp_path / "emu.log", r"on 127\.0\.0\.1:(\d+)", emu).group(1))
+    dlog = tmp_path / "daemon.log"
+    argv = daemon_argv("--config", str(cfg), "--pmu", f"127.0.0.1:{port}", "--duration", "90")
+    daemon = spawn(argv, dlog)
+    procs.append(daemon)
+    wait_for_line(dlog, r"rerun web viewer on http://127\.0\.0\.1:", daemon, timeout=60)
+    return daemon, dlog, web, grpc
+
+
+def test_web_viewer_is_served_on_loopback_only_and_stops_with_the_daemon(tmp_path):
     procs = []
     try:
-        emu = spawn(emulator_argv("--port", "0", "--duration", "100"), tmp_path / "emu.log")
-        procs.append(emu)
-        port = int(wait_for_line(tmp_path / "emu.log", r"on 127\.0\.0\.1:(\d+)", emu).group(1))
-        dlog = tmp_path / "daemon.log"
-        argv = daemon_argv("--config", str(cfg), "--pmu", f"127.0.0.1:{port}", "--duration", "90")
-        daemon = spawn(argv, dlog)
-        procs.append(daemon)
-        wait_for_line(dlog, r"rerun web viewer on http://127\.0\.0\.1:", daemon, timeout=60)
+        daemon, dlog, web, grpc = start_with_viewer(tmp_path, procs)
         wait_for_line(dlog, r"bound 3 generator", daemon, timeout=60)
         for p in (web, grpc):
             assert listening_addresses(p) == {"0100007F"}, (p, listening_addresses(p))  # 127.0.0.1 only
@@ -64,19 +71,10 @@ def test_web_viewer_is_served_on_loopback_only_and_stops_with_the_daemon(tmp_pat
 
 
 def test_web_viewer_goes_away_when_the_daemon_is_killed_outright(tmp_path):
-    web, grpc = free_ports(2)
-    cfg = tmp_path / "viewer.toml"
-    cfg.write_text(f"[outputs]\nviewer = true\nviewer_port = {web}\nviewer_grpc_port = {grpc}\n")
     procs = []
+    grpc = None
     try:
-        emu = spawn(emulator_argv("--port", "0", "--duration", "100"), tmp_path / "emu.log")
-        procs.append(emu)
-        port = int(wait_for_line(tmp_path / "emu.log", r"on 127\.0\.0\.1:(\d+)", emu).group(1))
-        dlog = tmp_path / "daemon.log"
-        argv = daemon_argv("--config", str(cfg), "--pmu", f"127.0.0.1:{port}", "--duration", "90")
-        daemon = spawn(argv, dlog)
-        procs.append(daemon)
-        wait_for_line(dlog, r"rerun web viewer on http://127\.0\.0\.1:", daemon, timeout=60)
+        daemon, _, _, grpc = start_with_viewer(tmp_path, procs)
         assert listening_addresses(grpc)
         daemon.kill()  # SIGKILL: no clean-up code runs in the daemon
         daemon.wait(10)
@@ -87,5 +85,5 @@ def test_web_viewer_goes_away_when_the_daemon_is_killed_outright(tmp_path):
     finally:
         for p in procs:
             stop_process(p)
-        # never leave a viewer behind, whatever happened above
-        subprocess.run(["pkill", "-f", "--", f"--port {grpc}"], check=False)
+        if grpc is not None:  # never leave a viewer behind, whatever happened above
+            subprocess.run(["pkill", "-f", "--", f"--port {grpc}"], check=False)

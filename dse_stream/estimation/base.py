@@ -113,10 +113,10 @@ def input_segment(U0, U1, s, steps, angle, Ua, Ub):  # pragma: no cover - jitted
 
 
 @njit(cache=True, error_model="numpy")
-def check_inputs(U, u_last, status, Z):  # pragma: no cover - jitted
+def check_inputs(U, u_last, status, replace):  # pragma: no cover - jitted
     """``BAD_INPUT`` for each generator with a non-finite input in ``U`` (G, k); a finite row becomes the last
-    finite ``u_last``. For a prediction (``Z`` empty) the bad entries are replaced by the last finite ones
-    (zeros before any); for an update the generator's measurement row ``Z[g]`` becomes NaN (no ``h``)."""
+    finite ``u_last``. With ``replace`` (a prediction) the bad entries take the last finite values (zeros
+    before any)."""
     G, k = U.shape
     for g in range(G):
         ok = True
@@ -128,12 +128,10 @@ def check_inputs(U, u_last, status, Z):  # pragma: no cover - jitted
                 u_last[g, j] = U[g, j]
             continue
         status[g] |= BAD_INPUT
-        if Z.shape[0] == 0:
+        if replace:
             for j in range(k):
                 if not np.isfinite(U[g, j]):
                     U[g, j] = u_last[g, j]
-        else:
-            Z[g, :] = np.nan
 
 
 @njit(cache=True, error_model="numpy")
@@ -141,15 +139,19 @@ def begin_predict(U0, U1, s, steps, angle, Ua, Ub, u_last, status):  # pragma: n
     """Status cleared, the step's inputs ``Ua``, ``Ub`` interpolated and checked (see the two above)."""
     status[:] = 0
     input_segment(U0, U1, s, steps, angle, Ua, Ub)
-    no_z = np.empty((0, 0))
-    check_inputs(Ua, u_last, status, no_z)
-    check_inputs(Ub, u_last, status, no_z)
+    check_inputs(Ua, u_last, status, True)
+    check_inputs(Ub, u_last, status, True)
 
 
 @njit(cache=True, error_model="numpy")
 def begin_update(U, u_last, Z, status):  # pragma: no cover - jitted
+    """Status cleared, ``U`` checked; a generator without finite inputs has no ``h``: its ``Z`` row becomes
+    NaN (the update is then predict-only, ``MISSING``)."""
     status[:] = 0
-    check_inputs(U, u_last, status, Z)
+    check_inputs(U, u_last, status, False)
+    for g in range(Z.shape[0]):
+        if status[g] & BAD_INPUT:
+            Z[g, :] = np.nan
 
 
 class FilterBase:

@@ -375,9 +375,9 @@ class EnsembleKalmanFilter(FilterBase):
         self._V = np.empty((self.G, self.members, self.m))
         self._bad = np.zeros(self.G, dtype=np.bool_)
         self._Zs = np.empty((self.G, self.members, self.m))
-        self._fused = isinstance(self.model, GeneratorModel)  # compiled model calls
         # advance() in one call: the generator model, one seeded generator, Gaussian perturbations
-        self._fused_run = self._fused and self._rngs is None and perturbation == "gaussian"
+        self._fused_run = (isinstance(self.model, GeneratorModel) and self._rngs is None
+                           and perturbation == "gaussian")
         # then every draw is a standard normal and can come from one pool, in order; drawing one frame's
         # worth at a time keeps every frame's cost the same
         self._pool = None
@@ -488,15 +488,9 @@ class EnsembleKalmanFilter(FilterBase):
             LR = self._empty
         else:
             V, LR = self._normals((self.members, self.m), out=self._V), self._LR
-        if self._fused:
-            mdl = self.model
-            analysis_generator(self._E, self._Zs, U, mdl.prm, mdl.paper_form, Z, V, LR, self._R,
-                               self._noise_mean, self.gate, self.outlier_threshold, self._nis, self._mean,
-                               self._good, self._bad, status)
-        else:
-            Zs = np.ascontiguousarray(self.model.measure(self._E, U))
-            enkf_analysis(self._E, Zs, Z, V, LR, self._R, self._noise_mean, self.gate, self.outlier_threshold,
-                          self._nis, self._mean, self._good, self._bad, status)
+        Zs = np.ascontiguousarray(self.model.measure(self._E, U))
+        enkf_analysis(self._E, Zs, Z, V, LR, self._R, self._noise_mean, self.gate, self.outlier_threshold,
+                      self._nis, self._mean, self._good, self._bad, status)
         self._after(status)
 
     def _after(self, status: np.ndarray) -> None:

@@ -288,7 +288,7 @@ class Daemon:
             from dse_stream.service.viewer import ViewerFrame
 
             self.viewer_worker.put(ViewerFrame(outcome, processing))
-        src.pipeline.prepare()  # the next frame's random numbers, now that this one is out
+        src.pipeline.prepare()  # the next frame's random numbers and noise, now that this one is out
 
     def _count_gap(self, outcome: FrameOutcome) -> None:
         if outcome.missing_before:

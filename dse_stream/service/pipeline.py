@@ -448,7 +448,7 @@ class Pipeline:
         for name, flt in tr.filters.items():
             try:
                 flt.advance(tr.last_u, u_new, dt, z if do_update else None, steps)
-                nis = _nis(flt) if do_update else math.nan
+                nis = float(flt.last_nis) if do_update else math.nan
                 mean = flt.mean
                 var = flt.variance
             except Exception:  # a filter must never take the service down; it restarts instead
@@ -487,21 +487,6 @@ class Pipeline:
         tr.last_t = last.t
         tr.last_u = u0
         tr.init_buffer = []
-
-
-def _nis(flt: Any) -> float:
-    """The filter's last NIS. ``last_nis`` is cheap; the full ``health`` snapshot (flags, counts, covariance
-    trace, all copied: ~30 us a filter) only serves a filter without it."""
-    value = getattr(flt, "last_nis", None)
-    if value is None:
-        health = getattr(flt, "health", None)
-        if health is None:
-            return math.nan
-        value = health.get("nis") if isinstance(health, dict) else getattr(health, "nis", math.nan)
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        return math.nan
 
 
 def _score(mean: list[float], truth: list[float], tr: _Track, name: str) -> tuple[np.ndarray, np.ndarray]:
